@@ -1,0 +1,78 @@
+"""A trained agent: a policy network plus what it needs to act in an env.
+
+The agent owns the observation normaliser (frozen: acting never updates it) and the map from
+the canonical action box ``[-1, 1]`` to the env's ``[low, high]``. Actions outside the box
+(a Gaussian sample can be) are clipped, never squashed, so PPO's log-probabilities stay those
+of the unclipped sample it stored.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from gppo.envs.normalization import ObservationNormalizer
+
+
+class Policy(Protocol):
+    """What an agent needs of a policy network."""
+
+    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
+        """Canonical actions ``(B, act_dim)`` for normalised observations ``(B, obs_dim)``."""
+        ...
+
+    def eval(self) -> nn.Module: ...
+
+
+class ActionScaler:
+    """Affine map between the canonical box ``[-1, 1]^d`` and the env's ``[low, high]``."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        low = np.asarray(low, dtype=np.float64)
+        high = np.asarray(high, dtype=np.float64)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            raise ValueError("action bounds must be finite to map canonical actions onto them")
+        self.low = low.astype(np.float32)
+        self.high = high.astype(np.float32)
+        self._centre = ((high + low) / 2.0).astype(np.float32)
+        self._half = ((high - low) / 2.0).astype(np.float32)
+
+    def to_env(self, canonical: np.ndarray) -> np.ndarray:
+        """``(B, act_dim)`` canonical actions -> env actions, clipped to the bounds."""
+        out = canonical * self._half + self._centre
+        return np.clip(out, self.low, self.high)
+
+    def to_canonical(self, env_actions: np.ndarray) -> np.ndarray:
+        """Inverse map for actions already inside the bounds (used for uniform exploration)."""
+        return ((env_actions - self._centre) / self._half).astype(np.float32)
+
+
+class Agent:
+    """Acts in an env from raw observations; used by evaluation and by checkpoints."""
+
+    def __init__(
+        self,
+        policy: Policy,
+        normalizer: ObservationNormalizer,
+        scaler: ActionScaler,
+        device: torch.device,
+    ) -> None:
+        self.policy = policy
+        self.normalizer = normalizer
+        self.scaler = scaler
+        self.device = device
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: np.ndarray,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """Env actions ``(B, act_dim)`` for raw observations ``(B, obs_dim)``."""
+        obs_t = torch.from_numpy(self.normalizer(obs)).to(self.device)
+        canonical = self.policy.act(obs_t, deterministic, generator)
+        return self.scaler.to_env(canonical.cpu().numpy())

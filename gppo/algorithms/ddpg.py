@@ -1,0 +1,212 @@
+"""Deep Deterministic Policy Gradient (Lillicrap et al. 2016), read top to bottom.
+
+Defaults follow the seed document ``001`` (Spinning Up's DDPG): replay buffer of 1M transitions,
+target networks by Polyak averaging with rho 0.995, Gaussian exploration noise 0.1, 10k
+uniform-random start steps, 256x256 MLPs, Adam 1e-3 for actor and critic. Updates run every
+``update_every`` env steps, one gradient step per env step (Spinning Up's schedule).
+
+Exploration noise and random actions live in the canonical action box ``[-1, 1]`` (see
+``gppo.agent``), so ``exploration_noise=0.1`` is 0.1 of the half-range of every action dimension.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms.budget import Budget
+from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
+from gppo.algorithms.progress import Progress, ProgressCallback
+from gppo.algorithms.result import TrainResult
+from gppo.envs.episodes import EpisodeTracker
+from gppo.envs.make import EnvSpec, final_observations, make_vector_env
+from gppo.envs.normalization import ObservationNormalizer
+from gppo.models.flat import flatten_parameters
+from gppo.models.mlp import Activation, DeterministicActor, QNet
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    """DDPG's hyperparameters; every field can be overridden by name."""
+
+    buffer_size: int = 1_000_000
+    batch_size: int = 100
+    gamma: float = 0.99
+    polyak: float = 0.995
+    """rho in ``theta_targ <- rho * theta_targ + (1 - rho) * theta``."""
+    policy_lr: float = 1e-3
+    q_lr: float = 1e-3
+    exploration_noise: float = 0.1
+    start_steps: int = 10_000
+    """Env steps of uniform-random actions before the actor takes over."""
+    update_after: int = 1_000
+    """Env steps collected before the first update."""
+    update_every: int = 50
+    """Env steps between update phases; each phase takes ``update_every`` gradient steps."""
+    hidden: tuple[int, ...] = (256, 256)
+    activation: Activation = "relu"
+    normalize_obs: bool = False
+    report_every: int = 1_000
+    """Env steps between progress reports."""
+
+    def __post_init__(self) -> None:
+        for name in ("buffer_size", "batch_size", "update_every", "report_every"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ddpg: {name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.polyak < 1:
+            raise ValueError(f"ddpg: polyak must be in [0, 1), got {self.polyak}")
+        if self.start_steps < 0 or self.update_after < 0 or self.exploration_noise < 0:
+            raise ValueError("ddpg: start_steps, update_after and exploration_noise must be >= 0")
+
+
+def build_modules(config: DDPGConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
+    """Actor, critic and their target copies (call after seeding torch)."""
+    actor = DeterministicActor(obs_dim, act_dim, config.hidden, config.activation)
+    critic = QNet(obs_dim, act_dim, config.hidden, config.activation)
+    actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
+    for target in (actor_target, critic_target):
+        target.requires_grad_(False)
+    return {"actor": actor, "critic": critic, "actor_target": actor_target,
+            "critic_target": critic_target}
+
+
+@torch.no_grad()
+def polyak_update(target: list[Tensor], source: list[Tensor], rho: float) -> None:
+    """``target <- rho * target + (1 - rho) * source``, in place, for matching tensor lists."""
+    torch._foreach_lerp_(target, source, 1.0 - rho)
+
+
+def update_step(
+    batch: ReplayTransitions,
+    modules: dict[str, nn.Module],
+    optimizers: dict[str, torch.optim.Optimizer],
+    config: DDPGConfig,
+) -> tuple[float, float]:
+    """One critic step (eq. 8 of the seed), one actor step (eq. 9); returns both losses.
+
+    ``batch`` observations are already normalised.
+    """
+    actor, critic = modules["actor"], modules["critic"]
+    with torch.no_grad():
+        next_q = modules["critic_target"](batch.next_obs, modules["actor_target"](batch.next_obs))
+        target = batch.rewards + config.gamma * (1.0 - batch.terminated) * next_q
+    q_loss = (critic(batch.obs, batch.actions) - target).pow(2).mean()
+    optimizers["critic"].zero_grad(set_to_none=False)  # in place: flat grads (models/flat.py)
+    q_loss.backward()
+    optimizers["critic"].step()
+
+    # The actor's loss differentiates through the critic; its weight gradients are not needed.
+    critic.requires_grad_(False)
+    pi_loss = -critic(batch.obs, actor(batch.obs)).mean()
+    optimizers["actor"].zero_grad(set_to_none=False)
+    pi_loss.backward()
+    optimizers["actor"].step()
+    critic.requires_grad_(True)
+    return q_loss.item(), pi_loss.item()
+
+
+def train(
+    config: DDPGConfig,
+    env: EnvSpec,
+    seed: int,
+    budget: Budget,
+    callback: ProgressCallback | None = None,
+    device: torch.device | str = "cpu",
+) -> TrainResult:
+    """Train DDPG on ``env`` until ``budget`` is spent; ``callback`` gets a report every
+    ``config.report_every`` env steps."""
+    device = torch.device(device)
+    torch.manual_seed(seed)
+    envs = make_vector_env(env)
+    n = envs.num_envs
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    modules = build_modules(config, obs_dim, act_dim)
+    for module in modules.values():
+        module.to(device)
+    actor, critic = modules["actor"], modules["critic"]
+    optimizers: dict[str, torch.optim.Optimizer] = {
+        "actor": torch.optim.Adam([flatten_parameters(actor)], lr=config.policy_lr,
+                                  fused=device.type in ("cpu", "cuda")),
+        "critic": torch.optim.Adam([flatten_parameters(critic)], lr=config.q_lr,
+                                   fused=device.type in ("cpu", "cuda")),
+    }
+    pairs = [(modules["actor_target"], actor), (modules["critic_target"], critic)]
+    target_params = [p for t, _ in pairs for p in t.parameters()]
+    source_params = [p for _, s in pairs for p in s.parameters()]
+    normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
+    scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
+    agent = Agent(actor, normalizer, scaler, device)  # type: ignore[arg-type]  # nn.Module.eval
+    # The buffer never needs to hold more than the run will collect.
+    capacity = config.buffer_size
+    left = budget.steps_left(0)
+    if left is not None:
+        capacity = max(1, min(capacity, left + n))
+    buffer = ReplayBuffer(capacity, obs_dim, act_dim)
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator(device).manual_seed(seed)
+    tracker = EpisodeTracker(n)
+    obs, _ = envs.reset(seed=seed)
+    env_steps, updates_due, next_report = 0, 0, config.report_every
+    losses: list[tuple[float, float]] = []
+    returns: list[float] = []
+    lengths: list[int] = []
+    started = time.perf_counter()
+    try:
+        while not budget.done(env_steps, tracker.count):
+            normalizer.update(obs)
+            if env_steps < config.start_steps:
+                actions = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
+            else:
+                with torch.no_grad():
+                    mu = actor(torch.from_numpy(normalizer(obs)).to(device))
+                    noise = torch.randn(mu.shape, generator=generator, device=device)
+                    actions = (mu + config.exploration_noise * noise).clamp(-1.0, 1.0).cpu().numpy()
+            next_obs, rewards, terminated, truncated, info = envs.step(scaler.to_env(actions))
+            done = terminated | truncated
+            # Store the true next state; only termination cuts the bootstrap (not truncation).
+            buffer.add(obs, actions, rewards, final_observations(next_obs, done, info), terminated)
+            obs = next_obs
+            env_steps += n
+            tracker.step(rewards, done, env_steps)
+            if env_steps >= config.update_after:
+                updates_due += n
+            if updates_due >= config.update_every:
+                for _ in range(updates_due):
+                    batch = buffer.gather(buffer.sample_indices(config.batch_size, rng), device)
+                    batch = batch._replace(obs=_norm(normalizer, batch.obs),
+                                           next_obs=_norm(normalizer, batch.next_obs))
+                    losses.append(update_step(batch, modules, optimizers, config))
+                    polyak_update(target_params, source_params, config.polyak)
+                updates_due = 0
+            if env_steps >= next_report or budget.done(env_steps, tracker.count):
+                next_report = env_steps + config.report_every
+                ep_returns, ep_lengths, ep_steps = tracker.drain()
+                returns.extend(ep_returns)
+                lengths.extend(ep_lengths)
+                metrics = {"sps": env_steps / max(time.perf_counter() - started, 1e-9),
+                           "buffer_size": float(len(buffer))}
+                if losses:
+                    metrics["loss/q"] = float(np.mean([q for q, _ in losses]))
+                    metrics["loss/policy"] = float(np.mean([p for _, p in losses]))
+                    losses.clear()
+                if callback is not None:
+                    callback(Progress(env_steps, tracker.count, ep_returns, ep_lengths, ep_steps,
+                                      metrics, agent))
+    finally:
+        envs.close()
+    return TrainResult(agent=agent, modules=modules, optimizers=optimizers, env_steps=env_steps,
+                       episodes=tracker.count, episode_returns=returns, episode_lengths=lengths)
+
+
+def _norm(normalizer: ObservationNormalizer, obs: Tensor) -> Tensor:
+    """Normalise a sampled batch with the current statistics (identity when disabled)."""
+    if not normalizer.enabled:
+        return obs
+    return torch.from_numpy(normalizer(obs.cpu().numpy())).to(obs.device)

@@ -1,0 +1,274 @@
+"""Proximal Policy Optimisation (clip variant) with GAE, read top to bottom.
+
+Defaults follow the seed document ``001`` (Spinning Up's PPO): clip 0.2, GAE gamma 0.99 and
+lambda 0.97, KL early stopping at target 0.01, Adam 3e-4 for the policy and 1e-3 for the value
+function, 64x64 MLPs. The update is minibatch SGD over several epochs, as in most
+implementations (CleanRL, SB3); Spinning Up's full-batch variant is ``minibatch_size`` equal to
+the rollout size.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms.budget import Budget
+from gppo.algorithms.buffers import Minibatch, Rollout
+from gppo.algorithms.losses import clipped_surrogate, explained_variance, normalise_advantages
+from gppo.algorithms.progress import Progress, ProgressCallback
+from gppo.algorithms.result import TrainResult
+from gppo.algorithms.returns import gae
+from gppo.algorithms.rollout import EnvLoop
+from gppo.envs.make import EnvSpec, make_vector_env
+from gppo.envs.normalization import ObservationNormalizer, RunningMeanStd
+from gppo.models.flat import clip_grad_norm, flatten_parameters
+from gppo.models.mlp import Activation, GaussianPolicy, ValueNet, gaussian_entropy, gaussian_log_prob
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO's hyperparameters; every field can be overridden by name."""
+
+    rollout_steps: int = 256
+    """Steps per env in one rollout; the rollout holds ``rollout_steps * num_envs`` transitions."""
+    epochs: int = 10
+    """Passes over the rollout per update."""
+    minibatch_size: int = 64
+    gamma: float = 0.99
+    gae_lambda: float = 0.97
+    clip_eps: float = 0.2
+    target_kl: float | None = 0.01
+    """Stop the update's epochs once a minibatch's approximate KL exceeds 1.5x this (as
+    Spinning Up and SB3 do); ``None`` disables early stopping."""
+    policy_lr: float = 3e-4
+    value_lr: float = 1e-3
+    vf_coef: float = 0.5
+    """c1: weight of the value loss in the joint loss (matters through gradient clipping)."""
+    ent_coef: float = 0.0
+    """c2: weight of the entropy bonus."""
+    max_grad_norm: float | None = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+    activation: Activation = "tanh"
+    log_std_init: float = 0.0
+    normalize_advantages: bool = True
+    """Standardise advantages over the whole rollout (as Spinning Up does), once per update."""
+    normalize_obs: bool = True
+    normalize_values: bool = True
+    """Learn values of standardised returns (running mean/std, de-normalised for GAE); tasks with
+    large per-step rewards, such as Pendulum-v1, stay near random without it (DESIGN.md)."""
+    adam_eps: float = 1e-5
+
+    def __post_init__(self) -> None:
+        positive = ("rollout_steps", "epochs", "minibatch_size", "policy_lr", "value_lr")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ppo: {name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError("ppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.clip_eps <= 0:
+            raise ValueError(f"ppo: clip_eps must be positive, got {self.clip_eps}")
+
+
+def build_modules(config: PPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
+    """The policy and value networks (call after seeding torch: initialisation is random)."""
+    return {
+        "policy": GaussianPolicy(obs_dim, act_dim, config.hidden, config.activation, config.log_std_init),
+        "value": ValueNet(obs_dim, config.hidden, config.activation),
+    }
+
+
+def minibatch_indices(
+    n: int, batch_size: int, epochs: int, rng: np.random.Generator
+) -> Iterator[tuple[int, Tensor]]:
+    """``(epoch, indices)`` for ``epochs`` shuffled passes over ``n`` samples.
+
+    The last minibatch of a pass is smaller when ``batch_size`` does not divide ``n``.
+    """
+    for epoch in range(epochs):
+        perm = torch.from_numpy(rng.permutation(n))
+        for start in range(0, n, batch_size):
+            yield epoch, perm[start : start + batch_size]
+
+
+class ValueScale:
+    """Maps between return units and the standardised units a critic learns in.
+
+    With ``enabled=False`` it is the identity.
+    """
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.stats = RunningMeanStd(())
+
+    def to_returns(self, v: Tensor) -> Tensor:
+        if not self.enabled:
+            return v
+        return v * float(self.stats.std) + float(self.stats.mean)
+
+    def to_normalised(self, returns: Tensor) -> Tensor:
+        if not self.enabled:
+            return returns
+        return (returns - float(self.stats.mean)) / float(self.stats.std)
+
+    def update(self, returns: np.ndarray) -> None:
+        if self.enabled:
+            self.stats.update(returns.reshape(-1))
+
+
+def flatten_rollout(
+    rollout: Rollout, steps: int, config: PPOConfig, device: torch.device
+) -> dict[str, Tensor]:
+    """GAE over the first ``steps`` rows, then every array flattened to ``(steps * N, ...)``."""
+    sl = slice(0, steps)
+    advantages, returns = gae(
+        rollout.rewards[sl], rollout.values[sl], rollout.next_values[sl],
+        rollout.terminated[sl], rollout.done[sl], config.gamma, config.gae_lambda,
+    )
+
+    def flat(a: np.ndarray) -> Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a.reshape(-1, *a.shape[2:]))).to(device)
+
+    return {
+        "obs": flat(rollout.obs[sl]),
+        "actions": flat(rollout.actions[sl]),
+        "log_probs": flat(rollout.log_probs[sl]),
+        "values": flat(rollout.values[sl]),
+        "advantages": flat(advantages),
+        "returns": flat(returns),
+    }
+
+
+def update(
+    config: PPOConfig,
+    policy: GaussianPolicy,
+    value: ValueNet,
+    optimizer: torch.optim.Optimizer,
+    data: dict[str, Tensor],
+    value_scale: ValueScale,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """Minibatch epochs of the clipped objective; returns the update's diagnostics."""
+    value_scale.update(data["returns"].cpu().numpy())
+    targets = value_scale.to_normalised(data["returns"])
+    advantages = data["advantages"]
+    if config.normalize_advantages:
+        advantages = normalise_advantages(advantages)
+    flat_params = [p for group in optimizer.param_groups for p in group["params"]]
+    sums = {"loss/policy": 0.0, "loss/value": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
+    n_batches, epochs_done = 0, 0
+    for epoch, idx in minibatch_indices(len(targets), config.minibatch_size, config.epochs, rng):
+        mb = Minibatch(data["obs"][idx], data["actions"][idx], data["log_probs"][idx],
+                       advantages[idx], targets[idx], data["values"][idx])
+        log_probs = gaussian_log_prob(mb.actions, policy(mb.obs), policy.log_std)
+        surrogate = clipped_surrogate(log_probs, mb.log_probs, mb.advantages, config.clip_eps)
+        if config.target_kl is not None and surrogate.approx_kl.item() > 1.5 * config.target_kl:
+            break  # the policy has moved far enough from the one that collected the data
+        value_loss = 0.5 * (value(mb.obs) - mb.returns).pow(2).mean()
+        entropy = gaussian_entropy(policy.log_std)
+        loss = surrogate.loss + config.vf_coef * value_loss - config.ent_coef * entropy
+        optimizer.zero_grad(set_to_none=False)  # in place: the grads are views (models/flat.py)
+        loss.backward()
+        if config.max_grad_norm is not None:
+            clip_grad_norm(flat_params, config.max_grad_norm)
+        optimizer.step()
+        sums["loss/policy"] += surrogate.loss.item()
+        sums["loss/value"] += value_loss.item()
+        sums["approx_kl"] += surrogate.approx_kl.item()
+        sums["clip_fraction"] += surrogate.clip_fraction.item()
+        n_batches += 1
+        epochs_done = epoch + 1
+    metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
+    with torch.no_grad():
+        predicted = value_scale.to_returns(value(data["obs"]))
+        metrics["explained_variance"] = explained_variance(predicted, data["returns"])
+        metrics["entropy"] = float(gaussian_entropy(policy.log_std))
+        metrics["policy_std"] = float(policy.log_std.exp().mean())
+    metrics["epochs"] = float(epochs_done)
+    metrics["minibatches"] = float(n_batches)
+    return metrics
+
+
+def train(
+    config: PPOConfig,
+    env: EnvSpec,
+    seed: int,
+    budget: Budget,
+    callback: ProgressCallback | None = None,
+    device: torch.device | str = "cpu",
+) -> TrainResult:
+    """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
+    device = torch.device(device)
+    torch.manual_seed(seed)
+    envs = make_vector_env(env)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    modules = build_modules(config, obs_dim, act_dim)
+    policy, value = modules["policy"], modules["value"]
+    assert isinstance(policy, GaussianPolicy) and isinstance(value, ValueNet)
+    for module in modules.values():
+        module.to(device)
+    # One flat tensor per network, so Adam and clipping run once per network, not per weight.
+    optimizer = torch.optim.Adam(
+        [{"params": [flatten_parameters(policy)], "lr": config.policy_lr},
+         {"params": [flatten_parameters(value)], "lr": config.value_lr}],
+        eps=config.adam_eps,
+        fused=device.type in ("cpu", "cuda"),
+    )
+    normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
+    scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
+    value_scale = ValueScale(config.normalize_values)
+    generator = torch.Generator(device).manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    loop = EnvLoop(envs, normalizer, scaler, seed, device)
+    rollout = Rollout(config.rollout_steps, envs.num_envs, obs_dim, act_dim)
+    returns: list[float] = []
+    lengths: list[int] = []
+
+    def value_fn(obs: Tensor) -> Tensor:
+        return value_scale.to_returns(value(obs))
+
+    def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        mean = policy(obs)
+        noise = torch.randn(mean.shape, generator=generator, device=device)
+        actions = mean + noise * policy.log_std.exp()
+        return actions, gaussian_log_prob(actions, mean, policy.log_std), value_fn(obs)
+
+    try:
+        while not budget.done(loop.env_steps, loop.tracker.count):
+            steps = config.rollout_steps
+            left = budget.steps_left(loop.env_steps)
+            if left is not None:  # a shorter last rollout lands exactly on a step budget
+                steps = min(steps, math.ceil(left / envs.num_envs))
+            t0 = time.perf_counter()
+            loop.collect(rollout, steps, policy_step, value_fn)
+            t1 = time.perf_counter()
+            data = flatten_rollout(rollout, steps, config, device)
+            metrics = update(config, policy, value, optimizer, data, value_scale, rng)
+            metrics["time/rollout_s"] = t1 - t0
+            metrics["time/update_s"] = time.perf_counter() - t1
+            metrics["sps"] = loop.sps
+            ep_returns, ep_lengths, ep_steps = loop.tracker.drain()
+            returns.extend(ep_returns)
+            lengths.extend(ep_lengths)
+            if callback is not None:
+                callback(Progress(loop.env_steps, loop.tracker.count, ep_returns, ep_lengths,
+                                  ep_steps, metrics, Agent(policy, normalizer, scaler, device)))
+    finally:
+        envs.close()
+    return TrainResult(
+        agent=Agent(policy, normalizer, scaler, device),
+        modules=modules,
+        optimizers={"optimizer": optimizer},
+        env_steps=loop.env_steps,
+        episodes=loop.tracker.count,
+        episode_returns=returns,
+        episode_lengths=lengths,
+        extra_state={"value_scale": value_scale.stats.state_dict()},
+    )

@@ -1,0 +1,161 @@
+"""The algorithms by name, and the one entry point that trains any of them.
+
+An entry bundles a frozen config class, a ``train`` function and a ``build_modules`` function
+(used to rebuild networks from a checkpoint). Overrides are validated against the config's
+fields: an unknown name or a value of the wrong type is a :class:`UsageError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from gppo.algorithms import ddpg, ppo
+from gppo.algorithms.budget import Budget
+from gppo.algorithms.progress import ProgressCallback
+from gppo.algorithms.result import TrainResult
+from gppo.envs.make import EnvSpec
+from gppo.errors import UsageError
+
+TrainFn = Callable[..., TrainResult]
+BuildFn = Callable[[Any, int, int], dict[str, nn.Module]]
+
+
+@dataclass(frozen=True)
+class AlgorithmEntry:
+    """One registered algorithm.
+
+    Attributes:
+        name: registry key (``ppo``).
+        config_cls: its frozen config dataclass.
+        train: ``train(config, env, seed, budget, callback, device) -> TrainResult``.
+        build_modules: ``build_modules(config, obs_dim, act_dim) -> {name: module}``.
+        policy_module: which module acts (``policy`` for PPO, ``actor`` for DDPG).
+        default_num_envs: parallel envs when the caller does not say.
+    """
+
+    name: str
+    config_cls: type[Any]
+    train: TrainFn
+    build_modules: BuildFn
+    policy_module: str
+    default_num_envs: int
+
+    def make_config(self, overrides: Mapping[str, Any] | None = None) -> Any:
+        """The default config with ``overrides`` applied and checked."""
+        overrides = dict(overrides or {})
+        fields = {f.name: f for f in dataclasses.fields(self.config_cls)}
+        hints = typing.get_type_hints(self.config_cls)
+        values: dict[str, Any] = {}
+        for key, value in overrides.items():
+            if key not in fields:
+                close = difflib.get_close_matches(key, list(fields), n=3)
+                hint = f"; did you mean {', '.join(close)}?" if close else ""
+                raise UsageError(f"{self.name} has no hyperparameter {key!r}{hint}")
+            values[key] = _coerce(f"{self.name}.{key}", value, hints[key])
+        try:
+            return self.config_cls(**values)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+
+
+def _coerce(where: str, value: Any, hint: Any) -> Any:
+    """Check ``value`` against a config field's type, converting lists to tuples and ints to
+    floats where the field wants them; anything else of the wrong type is a UsageError."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(where, value, arg)
+            except UsageError as err:
+                errors.append(str(err))
+        raise UsageError(errors[0])
+    if origin is typing.Literal:
+        if value not in args:
+            raise UsageError(f"{where} must be one of {', '.join(map(repr, args))}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise UsageError(f"{where} must be a list, got {value!r}")
+        return tuple(_coerce(where, v, args[0]) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise UsageError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UsageError(f"{where} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UsageError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise UsageError(f"{where} must be a string, got {value!r}")
+        return value
+    raise UsageError(f"{where}: unsupported field type {hint}")
+
+
+ALGORITHMS: dict[str, AlgorithmEntry] = {
+    "ppo": AlgorithmEntry("ppo", ppo.PPOConfig, ppo.train, ppo.build_modules, "policy", 8),
+    "ddpg": AlgorithmEntry("ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules, "actor", 1),
+}
+
+
+def get_algorithm(name: str) -> AlgorithmEntry:
+    """The registered algorithm called ``name``; a UsageError lists the known ones."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise UsageError(
+            f"unknown algorithm {name!r} (known: {', '.join(sorted(ALGORITHMS))})"
+        ) from None
+
+
+def train(
+    algorithm: str,
+    env: EnvSpec,
+    seed: int,
+    budget: Budget,
+    overrides: Mapping[str, Any] | None = None,
+    callback: ProgressCallback | None = None,
+    device: str = "cpu",
+    threads: int | None = 1,
+) -> tuple[Any, TrainResult]:
+    """Train a registered algorithm: the common entry point of the engine.
+
+    Args:
+        algorithm: registry name (``ppo``, ``ddpg``).
+        env: what to train on; its ``num_envs`` is used as given.
+        seed: the one seed of the run (network init, action noise, minibatches, env resets).
+        budget: env steps or episodes.
+        overrides: hyperparameters by field name.
+        callback: receives :class:`~gppo.algorithms.progress.Progress` reports.
+        device: ``cpu`` (default) or a CUDA device where one is present.
+        threads: torch intra-op threads; one per training process is fastest for these small
+            networks (two made a small-MLP PPO ~4.5x slower here, DESIGN.md). ``None`` leaves
+            torch's setting alone.
+
+    Returns:
+        ``(config, result)``: the resolved config and the training result.
+    """
+    entry = get_algorithm(algorithm)
+    config = entry.make_config(overrides)
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise UsageError(f"device {device!r} asked for, but this machine has no CUDA device")
+    if threads is not None:
+        torch.set_num_threads(threads)
+    return config, entry.train(config, env, seed, budget, callback, device)

@@ -1,0 +1,34 @@
+"""What a training run hands back: the agent and everything a checkpoint needs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from gppo.agent import Agent
+
+
+@dataclass
+class TrainResult:
+    """The outcome of ``train``.
+
+    Attributes:
+        agent: acts with the final policy and frozen observation statistics.
+        modules: every network by name (``policy``, ``value``; ``actor``, ``critic``, targets).
+        optimizers: their optimisers by name, saved so that training could continue.
+        extra_state: other state that the algorithm needs back, e.g. value-target statistics.
+        env_steps, episodes: totals over the run.
+        episode_returns, episode_lengths: every completed training episode, in order.
+    """
+
+    agent: Agent
+    modules: dict[str, nn.Module]
+    optimizers: dict[str, torch.optim.Optimizer]
+    env_steps: int
+    episodes: int
+    episode_returns: list[float] = field(default_factory=list)
+    episode_lengths: list[int] = field(default_factory=list)
+    extra_state: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,99 @@
+"""The on-policy env loop shared by PPO and GPPO: act, step, record, bootstrap truncations."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.vector import VectorEnv
+from torch import Tensor
+
+from gppo.agent import ActionScaler
+from gppo.algorithms.buffers import Rollout
+from gppo.envs.episodes import EpisodeTracker
+from gppo.envs.make import final_observations
+from gppo.envs.normalization import ObservationNormalizer
+
+#: ``(N, obs_dim)`` normalised obs -> canonical actions ``(N, act_dim)``, their log-probs
+#: ``(N,)`` and state values ``(N,)`` in return units (de-normalised).
+PolicyStep = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
+#: ``(B, obs_dim)`` normalised obs -> values ``(B,)`` in return units.
+ValueFn = Callable[[Tensor], Tensor]
+
+
+class EnvLoop:
+    """A vector env being stepped for training, with the state that persists across rollouts.
+
+    Holds the current raw observations, the observation normaliser (updated as observations
+    arrive, as VecNormalize does), the episode tracker and the env-step counter.
+    """
+
+    def __init__(
+        self,
+        envs: VectorEnv[Any, Any, Any],
+        normalizer: ObservationNormalizer,
+        scaler: ActionScaler,
+        seed: int,
+        device: torch.device,
+    ) -> None:
+        self.envs = envs
+        self.normalizer = normalizer
+        self.scaler = scaler
+        self.device = device
+        self.num_envs = envs.num_envs
+        self.tracker = EpisodeTracker(self.num_envs)
+        self.env_steps = 0
+        self.obs, _ = envs.reset(seed=seed)
+        self.started = time.perf_counter()
+
+    def _normalised(self, raw: np.ndarray) -> Tensor:
+        return torch.from_numpy(self.normalizer(raw)).to(self.device)
+
+    @torch.no_grad()
+    def collect(self, rollout: Rollout, steps: int, policy: PolicyStep, value: ValueFn) -> int:
+        """Fill the first ``steps`` rows of ``rollout``; returns env steps taken (steps * N).
+
+        ``next_values`` is the value of the true next state: the next row's state within an
+        episode, the last observation of an episode that was truncated, and the current state
+        after the final row (the bootstrap for GAE).
+        """
+        for t in range(steps):
+            self.normalizer.update(self.obs)
+            obs_t = self._normalised(self.obs)
+            actions, log_probs, values = policy(obs_t)
+            actions_np = actions.cpu().numpy()
+            next_obs, rewards, terminated, truncated, info = self.envs.step(
+                self.scaler.to_env(actions_np)
+            )
+            done = terminated | truncated
+            rollout.obs[t] = obs_t.cpu().numpy()
+            rollout.actions[t] = actions_np
+            rollout.log_probs[t] = log_probs.cpu().numpy()
+            rollout.values[t] = values.cpu().numpy()
+            rollout.rewards[t] = rewards
+            rollout.terminated[t] = terminated
+            rollout.done[t] = done
+            self.env_steps += self.num_envs
+            self.tracker.step(rewards, done, self.env_steps)
+            rollout.next_values[t] = 0.0  # stays 0 where terminated: nothing to bootstrap
+            if t > 0:
+                rollout.next_values[t - 1] = np.where(
+                    rollout.done[t - 1], rollout.next_values[t - 1], rollout.values[t]
+                )
+            if truncated.any():
+                # Bootstrap from the episode's real last state (Gymnasium 1.x, SAME_STEP mode).
+                last = final_observations(next_obs, truncated, info)[truncated]
+                rollout.next_values[t][truncated] = value(self._normalised(last)).cpu().numpy()
+            self.obs = next_obs
+        tail = value(self._normalised(self.obs)).cpu().numpy()
+        last = steps - 1
+        rollout.next_values[last] = np.where(rollout.done[last], rollout.next_values[last], tail)
+        return steps * self.num_envs
+
+    @property
+    def sps(self) -> float:
+        """Env steps per second since the loop started (wall clock)."""
+        return self.env_steps / max(time.perf_counter() - self.started, 1e-9)

@@ -1,0 +1,124 @@
+"""Checkpoints: everything needed to act again (and to continue training) in one file.
+
+A checkpoint holds the algorithm's name and resolved config, the env spec it was trained on,
+the state of every network and optimiser, the observation normaliser (frozen when loaded) and
+counters. It is written atomically (temporary file, then rename), so a crash never leaves a
+half-written checkpoint, and it loads with ``torch.load(weights_only=True)``: no pickled code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms.registry import get_algorithm
+from gppo.algorithms.result import TrainResult
+from gppo.envs.make import EnvSpec
+from gppo.envs.normalization import ObservationNormalizer
+from gppo.envs.perturbations import parse_perturbation
+
+FORMAT_VERSION = 1
+
+
+def _to_tensors(state: Any) -> Any:
+    """NumPy arrays -> tensors, recursively, so that ``weights_only`` loading accepts them."""
+    if isinstance(state, np.ndarray | np.generic):
+        return torch.from_numpy(np.array(state))
+    if isinstance(state, dict):
+        return {k: _to_tensors(v) for k, v in state.items()}
+    return state
+
+
+def _to_numpy(state: Any) -> Any:
+    if isinstance(state, torch.Tensor):
+        return state.numpy()
+    if isinstance(state, dict):
+        return {k: _to_numpy(v) for k, v in state.items()}
+    return state
+
+
+def save_checkpoint(
+    path: str | Path, algorithm: str, config: Any, env: EnvSpec, seed: int, result: TrainResult
+) -> Path:
+    """Write ``result`` (trained with ``config`` on ``env``) to ``path``; returns the path."""
+    agent = result.agent
+    payload = {
+        "format": FORMAT_VERSION,
+        "algorithm": algorithm,
+        "config": dataclasses.asdict(config),
+        "env": {"env_id": env.env_id, "perturbation": str(env.perturbation),
+                "num_envs": env.num_envs, "vectorization": env.vectorization},
+        "seed": seed,
+        "obs_dim": agent.normalizer.obs_dim,
+        "action_low": torch.from_numpy(agent.scaler.low.copy()),
+        "action_high": torch.from_numpy(agent.scaler.high.copy()),
+        "modules": {name: m.state_dict() for name, m in result.modules.items()},
+        "optimizers": {name: o.state_dict() for name, o in result.optimizers.items()},
+        "normalizer": _to_tensors(agent.normalizer.state_dict()),
+        "extra_state": _to_tensors(result.extra_state),
+        "env_steps": result.env_steps,
+        "episodes": result.episodes,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the agent ready to act, and the rest of the training state."""
+
+    algorithm: str
+    config: Any
+    env: EnvSpec
+    seed: int
+    agent: Agent
+    modules: dict[str, nn.Module]
+    optimizer_states: dict[str, dict[str, Any]]
+    extra_state: dict[str, Any]
+    env_steps: int
+    episodes: int
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
+    """Rebuild the networks and the agent from a checkpoint written by :func:`save_checkpoint`."""
+    payload = torch.load(Path(path), map_location=device, weights_only=True)
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{path}: unsupported checkpoint format {payload.get('format')!r}")
+    entry = get_algorithm(payload["algorithm"])
+    config = entry.make_config(payload["config"])
+    low = payload["action_low"].cpu().numpy()
+    modules = entry.build_modules(config, int(payload["obs_dim"]), int(low.shape[0]))
+    for name, module in modules.items():
+        module.load_state_dict(payload["modules"][name])
+        module.to(device).eval()
+    normalizer = ObservationNormalizer(int(payload["obs_dim"]))
+    normalizer.load_state_dict(_to_numpy(payload["normalizer"]))
+    scaler = ActionScaler(low, payload["action_high"].cpu().numpy())
+    env_state = payload["env"]
+    env = EnvSpec(env_state["env_id"], parse_perturbation(env_state["perturbation"]),
+                  int(env_state["num_envs"]), env_state["vectorization"])
+    agent = Agent(modules[entry.policy_module], normalizer, scaler, torch.device(device))  # type: ignore[arg-type]  # nn.Module.eval
+    return Checkpoint(
+        algorithm=entry.name, config=config, env=env, seed=int(payload["seed"]), agent=agent,
+        modules=modules, optimizer_states=payload["optimizers"],
+        extra_state=_to_numpy(payload["extra_state"]), env_steps=int(payload["env_steps"]),
+        episodes=int(payload["episodes"]),
+    )

@@ -1,0 +1,164 @@
+"""``gppo-study``: the command line. It parses, calls the library, and prints; nothing else."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rich.console import Console
+
+from gppo.algorithms import ALGORITHMS, Budget, Progress, train
+from gppo.checkpoint import save_checkpoint
+from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
+from gppo.errors import UsageError
+from gppo.evaluation import evaluate
+
+# No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
+out = Console(highlight=False, markup=False, soft_wrap=True)
+err = Console(stderr=True, highlight=False, markup=False, soft_wrap=True)
+
+
+def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``key=value`` pairs; values are read as YAML scalars/lists (safe loader: data only)."""
+    overrides: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set expects key=value, got {item!r}")
+        try:
+            overrides[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise UsageError(f"--set {key}: cannot read value {value!r}") from None
+    return overrides
+
+
+class ProgressPrinter:
+    """Prints one progress line at most every ``interval`` seconds (and at the end)."""
+
+    def __init__(self, label: str, budget: Budget, interval: float = 5.0) -> None:
+        self.label, self.budget, self.interval = label, budget, interval
+        self.recent: deque[float] = deque(maxlen=10)
+        self.started = self.last = time.perf_counter()
+
+    def __call__(self, progress: Progress) -> None:
+        self.recent.extend(progress.episode_returns)
+        now = time.perf_counter()
+        done = progress.env_steps if self.budget.unit == "steps" else progress.episodes
+        if now - self.last < self.interval and done < self.budget.amount:
+            return
+        self.last = now
+        fraction = min(done / self.budget.amount, 1.0)
+        eta = (now - self.started) * (1 - fraction) / max(fraction, 1e-9)
+        ret = f"{sum(self.recent) / len(self.recent):9.1f}" if self.recent else "        -"
+        out.print(
+            f"[{self.label}] {done:>9,}/{self.budget.amount:,} {self.budget.unit}  "
+            f"episodes {progress.episodes:>6,}  return(last {len(self.recent)}) {ret}  "
+            f"{progress.metrics.get('sps', 0.0):7,.0f} steps/s  ETA {eta:5.0f}s"
+        )
+
+
+def _write_csv(path: Path, header: Sequence[str], rows: Any) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    check_env_id(args.env)
+    entry = ALGORITHMS.get(args.algo)
+    if entry is None:
+        raise UsageError(f"unknown algorithm {args.algo!r} (known: {', '.join(sorted(ALGORITHMS))})")
+    budget = Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
+    perturbation = parse_perturbation(args.perturb)
+    eval_perturbations = [parse_perturbation(p) for p in (args.eval_perturb or [args.perturb])]
+    overrides = _parse_overrides(args.set or [])
+    entry.make_config(overrides)  # validate everything before training or writing anything
+    for p in {perturbation, *eval_perturbations}:
+        make_env(args.env, p).close()
+    env = EnvSpec(args.env, perturbation, args.num_envs or entry.default_num_envs)
+    out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
+    label = f"{args.algo} {env.name} seed {args.seed}"
+    out.print(f"training {label} for {budget} -> {out_dir}")
+    config, result = train(args.algo, env, args.seed, budget, overrides, ProgressPrinter(label, budget),
+                           args.device, args.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(out_dir / "checkpoint.pt", args.algo, config, env, args.seed, result)
+    _write_csv(out_dir / "training_episodes.csv", ["episode", "return", "length"],
+               ((i, r, n) for i, (r, n) in enumerate(zip(result.episode_returns,
+                                                         result.episode_lengths, strict=True))))
+    rows = []
+    for p in eval_perturbations:
+        ev = evaluate(result.agent, env.with_perturbation(p), args.eval_episodes,
+                      deterministic=not args.stochastic, seed=args.seed + 10_000)
+        out.print(f"evaluation on {ev.env.name}: {ev.mean:.1f} +/- {ev.std:.1f} "
+                  f"over {len(ev.returns)} episodes")
+        rows.extend((str(p), i, r, n) for i, (r, n) in enumerate(zip(ev.returns, ev.lengths, strict=True)))
+    _write_csv(out_dir / "evaluation.csv", ["perturbation", "episode", "return", "length"], rows)
+    (out_dir / "run.json").write_text(json.dumps({
+        "algorithm": args.algo, "env": env.env_id, "perturbation": str(perturbation),
+        "num_envs": env.num_envs, "seed": args.seed, "budget": str(budget),
+        "env_steps": result.env_steps, "episodes": result.episodes,
+        "config": {k: v for k, v in vars(config).items()},
+    }, indent=2) + "\n")
+    out.print(f"wrote {out_dir}/checkpoint.pt, evaluation.csv, training_episodes.csv, run.json")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gppo-study", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("train", help="train one run and evaluate it")
+    p.add_argument("--algo", required=True, help=f"one of {', '.join(sorted(ALGORITHMS))}")
+    p.add_argument("--env", required=True, help="Gymnasium id, e.g. Walker2d-v5")
+    p.add_argument("--seed", type=int, default=0)
+    budget = p.add_mutually_exclusive_group(required=True)
+    budget.add_argument("--steps", type=_positive_int, help="budget in env steps")
+    budget.add_argument("--episodes", type=_positive_int, help="budget in training episodes")
+    p.add_argument("--perturb", default="nominal", help="training dynamics, e.g. gravity=0.5")
+    p.add_argument("--eval-perturb", action="append",
+                   help="evaluate on this variant too (repeatable; default: the training one)")
+    p.add_argument("--eval-episodes", type=_positive_int, default=100)
+    p.add_argument("--stochastic", action="store_true", help="evaluate with sampled actions")
+    p.add_argument("--num-envs", type=_positive_int, help="parallel envs (default per algorithm)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="hyperparameter override")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    p.add_argument("--out", help="output folder (default runs/<algo>-<env>-<perturb>-seed<seed>)")
+    p.set_defaults(func=cmd_train)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gppo-study`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UsageError as error:
+        err.print(f"gppo-study: error: {error}")
+        return 2
+    except KeyboardInterrupt:
+        err.print("gppo-study: interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
