@@ -27,6 +27,7 @@ from gppo.algorithms.result import TrainResult
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import EnvSpec, final_observations, make_vector_env
 from gppo.envs.normalization import ObservationNormalizer
+from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
 from gppo.models.mlp import Activation, DeterministicActor, QNet
 
@@ -82,33 +83,45 @@ def polyak_update(target: list[Tensor], source: list[Tensor], rho: float) -> Non
     torch._foreach_lerp_(target, source, 1.0 - rho)
 
 
+@torch.no_grad()
 def update_step(
     batch: ReplayTransitions,
     modules: dict[str, nn.Module],
     optimizers: dict[str, torch.optim.Optimizer],
     config: DDPGConfig,
-) -> tuple[float, float]:
-    """One critic step (eq. 8 of the seed), one actor step (eq. 9); returns both losses.
+) -> tuple[Tensor, Tensor]:
+    """One critic step (eq. 8 of the seed), then one actor step (eq. 9); returns both losses.
 
-    ``batch`` observations are already normalised.
+    ``batch`` observations are already normalised. Gradients are written out by hand
+    (``gppo.models.backprop``; checked against autograd in ``tests/test_backprop.py``): the
+    critic's loss ``mean((Q(s, a) - y)^2)`` has ``dL/dQ = 2 (Q - y) / B``; the actor's loss
+    ``-mean(Q(s, mu(s)))`` reaches the actor through the critic's gradient with respect to its
+    action input and through tanh, and needs no critic weight gradients.
     """
     actor, critic = modules["actor"], modules["critic"]
-    with torch.no_grad():
-        next_q = modules["critic_target"](batch.next_obs, modules["actor_target"](batch.next_obs))
-        target = batch.rewards + config.gamma * (1.0 - batch.terminated) * next_q
-    q_loss = (critic(batch.obs, batch.actions) - target).pow(2).mean()
-    optimizers["critic"].zero_grad(set_to_none=False)  # in place: flat grads (models/flat.py)
-    q_loss.backward()
+    assert isinstance(actor, DeterministicActor) and isinstance(critic, QNet)
+    n, obs_dim = batch.obs.shape
+    next_actions = torch.tanh(mlp_forward(modules["actor_target"].net, batch.next_obs)[0])  # type: ignore[arg-type]
+    next_q = mlp_forward(modules["critic_target"].net, torch.cat([batch.next_obs, next_actions], -1))[0]  # type: ignore[arg-type]
+    target = batch.rewards + config.gamma * (1.0 - batch.terminated) * next_q.squeeze(-1)
+
+    q, saved = mlp_forward(critic.net, torch.cat([batch.obs, batch.actions], -1))
+    q_err = q.squeeze(-1) - target
+    q_loss = q_err.square().mean()
+    mlp_backward(critic.net, saved, q_err.mul(2.0 / n).unsqueeze(-1))
     optimizers["critic"].step()
 
-    # The actor's loss differentiates through the critic; its weight gradients are not needed.
-    critic.requires_grad_(False)
-    pi_loss = -critic(batch.obs, actor(batch.obs)).mean()
-    optimizers["actor"].zero_grad(set_to_none=False)
-    pi_loss.backward()
+    pre_tanh, actor_saved = mlp_forward(actor.net, batch.obs)
+    mu = torch.tanh(pre_tanh)
+    q_pi, saved = mlp_forward(critic.net, torch.cat([batch.obs, mu], -1))
+    pi_loss = -q_pi.mean()
+    d_input = mlp_backward(critic.net, saved, torch.full_like(q_pi, -1.0 / n),
+                           param_grads=False, input_grad=True)
+    assert d_input is not None
+    d_pre_tanh = torch.ops.aten.tanh_backward(d_input[:, obs_dim:], mu)
+    mlp_backward(actor.net, actor_saved, d_pre_tanh)
     optimizers["actor"].step()
-    critic.requires_grad_(True)
-    return q_loss.item(), pi_loss.item()
+    return q_loss, pi_loss
 
 
 def train(
@@ -154,7 +167,7 @@ def train(
     tracker = EpisodeTracker(n)
     obs, _ = envs.reset(seed=seed)
     env_steps, updates_due, next_report = 0, 0, config.report_every
-    losses: list[tuple[float, float]] = []
+    losses: list[tuple[Tensor, Tensor]] = []
     returns: list[float] = []
     lengths: list[int] = []
     started = time.perf_counter()
@@ -193,8 +206,8 @@ def train(
                 metrics = {"sps": env_steps / max(time.perf_counter() - started, 1e-9),
                            "buffer_size": float(len(buffer))}
                 if losses:
-                    metrics["loss/q"] = float(np.mean([q for q, _ in losses]))
-                    metrics["loss/policy"] = float(np.mean([p for _, p in losses]))
+                    metrics["loss/q"] = float(torch.stack([q for q, _ in losses]).mean())
+                    metrics["loss/policy"] = float(torch.stack([p for _, p in losses]).mean())
                     losses.clear()
                 if callback is not None:
                     callback(Progress(env_steps, tracker.count, ep_returns, ep_lengths, ep_steps,

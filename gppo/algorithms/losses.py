@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
 from torch import Tensor
+
+from gppo.algorithms.buffers import Minibatch
+from gppo.models.backprop import mlp_backward, mlp_forward
+from gppo.models.mlp import GaussianPolicy, ValueNet
+
+_LOG_2PI = math.log(2.0 * math.pi)
 
 
 class SurrogateTerms(NamedTuple):
@@ -53,3 +60,63 @@ def explained_variance(predicted: Tensor, targets: Tensor) -> float:
     if var_y.item() == 0:
         return float("nan")
     return float(1.0 - (targets - predicted).var() / var_y)
+
+
+class PPOTerms(NamedTuple):
+    """PPO's loss on one minibatch and its diagnostics (floats, already read off)."""
+
+    policy_loss: Tensor
+    value_loss: Tensor
+    approx_kl: Tensor
+    clip_fraction: Tensor
+
+
+@torch.no_grad()
+def ppo_terms_and_grads(
+    policy: GaussianPolicy,
+    value: ValueNet,
+    batch: Minibatch,
+    clip_eps: float,
+    vf_coef: float,
+    ent_coef: float,
+    target_kl: float | None,
+) -> PPOTerms | None:
+    """PPO's joint loss ``L = L_clip + vf_coef * L_vf - ent_coef * H`` and its exact gradient.
+
+    The same loss as :func:`clipped_surrogate` plus ``0.5 * mean((V - target)^2)`` and the
+    Gaussian entropy, differentiated by hand (``tests/test_backprop.py`` checks it against
+    autograd); the gradients are written into every parameter's ``.grad``.
+
+    With ``log p = -0.5 * sum(z^2) - sum(log_std) - const`` and ``z = (a - mu) / std``:
+    ``d log p / d mu = z / std`` and ``d log p / d log_std = z^2 - 1``. The clipped term passes
+    gradient ``-r * A / B`` to ``log p`` exactly where the unclipped term is the minimum.
+
+    Returns ``None``, before touching any gradient, when the minibatch's approximate KL exceeds
+    ``1.5 * target_kl`` (early stopping).
+    """
+    n = batch.obs.shape[0]
+    mean, pol_saved = mlp_forward(policy.mean_net, batch.obs)
+    inv_std = torch.exp(-policy.log_std)
+    z = (batch.actions - mean) * inv_std
+    log_probs = -0.5 * z.square().sum(-1) - policy.log_std.sum() - 0.5 * _LOG_2PI * z.shape[-1]
+    log_ratio = log_probs - batch.log_probs
+    ratio = log_ratio.exp()
+    approx_kl = ((ratio - 1.0) - log_ratio).mean()
+    if target_kl is not None and approx_kl.item() > 1.5 * target_kl:
+        return None
+    unclipped = ratio * batch.advantages
+    clipped = ratio.clamp(1.0 - clip_eps, 1.0 + clip_eps) * batch.advantages
+    policy_loss = -torch.minimum(unclipped, clipped).mean()
+    v, val_saved = mlp_forward(value.net, batch.obs)
+    v_err = v.squeeze(-1) - batch.returns
+    value_loss = 0.5 * v_err.square().mean()
+
+    d_logp = torch.where(unclipped <= clipped, unclipped, 0.0).mul_(-1.0 / n)  # (B,)
+    mlp_backward(policy.mean_net, pol_saved, d_logp.unsqueeze(-1) * z * inv_std)
+    assert policy.log_std.grad is not None
+    # d/d log_std of sum_i d_logp_i * log p_i, minus ent_coef * dH/dlog_std (= 1 per dim).
+    torch.sum(d_logp.unsqueeze(-1) * (z.square() - 1.0), dim=0, out=policy.log_std.grad)
+    policy.log_std.grad.sub_(ent_coef)
+    mlp_backward(value.net, val_saved, v_err.mul_(vf_coef / n).unsqueeze(-1))
+    clip_fraction = ((ratio - 1.0).abs() > clip_eps).float().mean()
+    return PPOTerms(policy_loss, value_loss, approx_kl, clip_fraction)

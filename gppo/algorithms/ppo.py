@@ -21,15 +21,16 @@ from torch import Tensor, nn
 from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Minibatch, Rollout
-from gppo.algorithms.losses import clipped_surrogate, explained_variance, normalise_advantages
+from gppo.algorithms.losses import explained_variance, normalise_advantages, ppo_terms_and_grads
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
 from gppo.algorithms.rollout import EnvLoop
 from gppo.envs.make import EnvSpec, make_vector_env
 from gppo.envs.normalization import ObservationNormalizer, RunningMeanStd
+from gppo.models.backprop import mlp_forward
 from gppo.models.flat import clip_grad_norm, flatten_parameters
-from gppo.models.mlp import Activation, GaussianPolicy, ValueNet, gaussian_entropy, gaussian_log_prob
+from gppo.models.mlp import Activation, GaussianPolicy, ValueNet, gaussian_entropy
 
 
 @dataclass(frozen=True)
@@ -106,20 +107,26 @@ class ValueScale:
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
         self.stats = RunningMeanStd(())
+        self._mean, self._std = 0.0, 1.0
 
     def to_returns(self, v: Tensor) -> Tensor:
         if not self.enabled:
             return v
-        return v * float(self.stats.std) + float(self.stats.mean)
+        return v * self._std + self._mean
 
     def to_normalised(self, returns: Tensor) -> Tensor:
         if not self.enabled:
             return returns
-        return (returns - float(self.stats.mean)) / float(self.stats.std)
+        return (returns - self._mean) / self._std
 
     def update(self, returns: np.ndarray) -> None:
         if self.enabled:
             self.stats.update(returns.reshape(-1))
+            self._mean, self._std = float(self.stats.mean), float(self.stats.std)
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.stats.load_state_dict(state)
+        self._mean, self._std = float(self.stats.mean), float(self.stats.std)
 
 
 def flatten_rollout(
@@ -166,22 +173,18 @@ def update(
     for epoch, idx in minibatch_indices(len(targets), config.minibatch_size, config.epochs, rng):
         mb = Minibatch(data["obs"][idx], data["actions"][idx], data["log_probs"][idx],
                        advantages[idx], targets[idx], data["values"][idx])
-        log_probs = gaussian_log_prob(mb.actions, policy(mb.obs), policy.log_std)
-        surrogate = clipped_surrogate(log_probs, mb.log_probs, mb.advantages, config.clip_eps)
-        if config.target_kl is not None and surrogate.approx_kl.item() > 1.5 * config.target_kl:
-            break  # the policy has moved far enough from the one that collected the data
-        value_loss = 0.5 * (value(mb.obs) - mb.returns).pow(2).mean()
-        entropy = gaussian_entropy(policy.log_std)
-        loss = surrogate.loss + config.vf_coef * value_loss - config.ent_coef * entropy
-        optimizer.zero_grad(set_to_none=False)  # in place: the grads are views (models/flat.py)
-        loss.backward()
+        # Loss and exact gradients by hand (losses.py): autograd's per-op cost dominates here.
+        terms = ppo_terms_and_grads(policy, value, mb, config.clip_eps, config.vf_coef,
+                                    config.ent_coef, config.target_kl)
+        if terms is None:
+            break  # early stop: the policy has moved far enough from the one that collected
         if config.max_grad_norm is not None:
             clip_grad_norm(flat_params, config.max_grad_norm)
         optimizer.step()
-        sums["loss/policy"] += surrogate.loss.item()
-        sums["loss/value"] += value_loss.item()
-        sums["approx_kl"] += surrogate.approx_kl.item()
-        sums["clip_fraction"] += surrogate.clip_fraction.item()
+        sums["loss/policy"] += terms.policy_loss.item()
+        sums["loss/value"] += terms.value_loss.item()
+        sums["approx_kl"] += terms.approx_kl.item()
+        sums["clip_fraction"] += terms.clip_fraction.item()
         n_batches += 1
         epochs_done = epoch + 1
     metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
@@ -231,14 +234,26 @@ def train(
     returns: list[float] = []
     lengths: list[int] = []
 
+    log_prob_const = 0.5 * math.log(2.0 * math.pi) * act_dim
+    frozen: dict[str, Tensor] = {}  # what one rollout's actions need of the frozen parameters
+
+    def freeze() -> None:
+        """Called before each rollout: parameters do not change while it runs."""
+        with torch.no_grad():
+            frozen["std"] = policy.log_std.exp()
+            frozen["log_prob_shift"] = policy.log_std.sum() + log_prob_const
+
     def value_fn(obs: Tensor) -> Tensor:
-        return value_scale.to_returns(value(obs))
+        return value_scale.to_returns(mlp_forward(value.net, obs)[0].squeeze(-1))
 
     def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        mean = policy(obs)
+        # The hot path of a rollout: no autograd, and the log-prob read off the noise itself
+        # (z = (a - mu) / std = noise), which saves recomputing it from the action.
+        mean = mlp_forward(policy.mean_net, obs)[0]
         noise = torch.randn(mean.shape, generator=generator, device=device)
-        actions = mean + noise * policy.log_std.exp()
-        return actions, gaussian_log_prob(actions, mean, policy.log_std), value_fn(obs)
+        actions = torch.addcmul(mean, noise, frozen["std"])
+        log_probs = noise.square().sum(-1).mul_(-0.5).sub_(frozen["log_prob_shift"])
+        return actions, log_probs, value_fn(obs)
 
     try:
         while not budget.done(loop.env_steps, loop.tracker.count):
@@ -247,6 +262,7 @@ def train(
             if left is not None:  # a shorter last rollout lands exactly on a step budget
                 steps = min(steps, math.ceil(left / envs.num_envs))
             t0 = time.perf_counter()
+            freeze()
             loop.collect(rollout, steps, policy_step, value_fn)
             t1 = time.perf_counter()
             data = flatten_rollout(rollout, steps, config, device)
