@@ -1,0 +1,289 @@
+"""Deep Sigma-Point Processes (Jankowiak et al. 2020) with a marginal-only forward pass.
+
+A DSPP layer holds ``D`` independent sparse variational GPs on ``d``-dimensional inputs, each
+with ``M`` learned inducing inputs, an RBF-ARD kernel with an output scale, a linear (hidden
+layers) or constant (output layers) mean, and a whitened variational distribution
+``q(u) = N(m, S)`` (mean-field ``S = diag(s^2)`` or full ``S = C C^T``). The parameters are the
+ones GPyTorch's ``DSPPLayer`` with ``VariationalStrategy`` holds, with the same constraints
+(softplus), so that ``tests/test_dspp.py`` can copy them into GPyTorch and compare.
+
+Why not GPyTorch's own forward: it builds the joint ``(M + n) x (M + n)`` kernel for every
+sigma point and output, factorises ``K_zz`` per sigma point and evaluates the first layer ``Q``
+times; a Walker2d-sized minibatch costs seconds on a CPU (DESIGN.md). Only marginals are ever
+needed, so here each layer
+
+- factorises its ``K_zz + jitter I`` once per forward (:meth:`SigmaPointLayer.factorise`) and
+  shares that across sigma points and inputs,
+- computes, for inputs ``X``, only ``mean = mu(X) + K_xz L^-T m`` and
+  ``var = k(x, x) + jitter + sum_m A_m^2 (S_mm - 1)`` with ``A = L^-1 K_zx`` (mean-field; the
+  full case uses ``||C^T A||^2 - ||A||^2``), never an ``n x n`` matrix,
+- and the network evaluates the first layer once, not ``Q`` times.
+
+Sigma points (GPyTorch's "quadrature sites"): layer ``l > 1`` feeds its GPs, for component
+``q``, with ``mu_{l-1,q} + sigma_{l-1,q} * xi_{l,q}``; the output is the ``Q``-component mixture
+``sum_q w_q N(y | mu_q, sigma_q^2)`` with learned ``log w = raw - logsumexp(raw)``.
+
+When parameters are frozen (rollouts), :meth:`SigmaPointLayer.factorise` under ``no_grad`` gives
+a cache of everything that depends only on parameters, so a step costs a kernel row and two
+small matrix products per layer.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+log = logging.getLogger(__name__)
+
+MeanKind = Literal["linear", "constant"]
+CovarianceKind = Literal["mean_field", "full"]
+
+
+class NumericalError(RuntimeError):
+    """A covariance stayed non-positive-definite after the jitter retries, or a loss went NaN."""
+
+
+def _inv_softplus(x: float) -> float:
+    return float(torch.log(torch.expm1(torch.tensor(x, dtype=torch.float64))))
+
+
+@dataclass
+class LayerFactors:
+    """What one forward needs of a layer's parameters, computed once and shared.
+
+    Shapes: ``D`` GPs, ``M`` inducing points, ``d`` input dims.
+
+    Attributes:
+        z_scaled: ``(D, M, d)`` inducing inputs divided by the length-scales.
+        log_k_bias: ``(D, 1, M)`` ``log s - |z|^2 / 2``, the input-free part of ``log k(x, z)``.
+        inv_lengthscale: ``(D, 1, d)``.
+        outputscale: ``(D, 1, 1)``.
+        l_inv_t: ``(D, M, M)`` the transpose of ``L^-1``, ``L L^T = K_zz + jitter I``.
+        alpha: ``(D, M, 1)`` ``L^-T m``: the mean is ``mu(x) + K_xz alpha``.
+        var_weights: ``(D, M, 1)`` ``S_mm - 1`` (mean-field) or ``None`` (full).
+        chol_s: ``(D, M, M)`` ``C`` with ``S = C C^T`` (full) or ``None``.
+        jitter: the jitter that was added (after any retries).
+    """
+
+    z_scaled: Tensor
+    log_k_bias: Tensor
+    inv_lengthscale: Tensor
+    outputscale: Tensor
+    l_inv_t: Tensor
+    alpha: Tensor
+    var_weights: Tensor | None
+    chol_s: Tensor | None
+    jitter: float
+
+
+class SigmaPointLayer(nn.Module):
+    """``out_dim`` independent GPs on ``in_dim`` inputs: one layer of a DSPP.
+
+    Args:
+        in_dim, out_dim: input dims ``d`` and number of GPs ``D``.
+        num_inducing: ``M`` inducing inputs per GP (learned locations).
+        num_sigma_points: ``Q``; layers after the first hold ``Q`` sigma points ``xi (Q, d)``.
+        mean: ``linear`` (hidden layers) or ``constant`` (output layers).
+        covariance: the variational covariance: ``mean_field`` or ``full``.
+        first: whether the layer reads deterministic inputs (no sigma points).
+        jitter: added to the diagonals of ``K_zz`` and ``k(x, x)``, as GPyTorch's jitter_val.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int,
+        num_inducing: int,
+        num_sigma_points: int,
+        mean: MeanKind,
+        covariance: CovarianceKind,
+        first: bool,
+        jitter: float,
+    ) -> None:
+        super().__init__()
+        self.in_dim, self.out_dim, self.num_inducing = in_dim, out_dim, num_inducing
+        self.mean_kind, self.covariance_kind, self.first, self.jitter = mean, covariance, first, jitter
+        D, M, d = out_dim, num_inducing, in_dim
+        self.inducing_points = nn.Parameter(torch.randn(D, M, d))
+        # GPyTorch's defaults: raw 0 under softplus, i.e. length-scale and output scale log 2.
+        self.raw_lengthscale = nn.Parameter(torch.zeros(D, 1, d))
+        self.raw_outputscale = nn.Parameter(torch.zeros(D))
+        if mean == "linear":
+            self.mean_weight = nn.Parameter(torch.randn(D, d) / d**0.5)
+            self.mean_bias = nn.Parameter(torch.zeros(D))
+        else:
+            self.mean_constant = nn.Parameter(torch.zeros(D))
+        # q(u) starts at the whitened prior N(0, I), the mean nudged as GPyTorch does.
+        self.variational_mean = nn.Parameter(1e-3 * torch.randn(D, M))
+        if covariance == "mean_field":
+            self.variational_stddev = nn.Parameter(torch.ones(D, M))
+        else:
+            self.chol_variational_covar = nn.Parameter(torch.eye(M).repeat(D, 1, 1))
+        if not first:
+            self.sigma_points = nn.Parameter(torch.randn(num_sigma_points, d))
+
+    @property
+    def lengthscale(self) -> Tensor:
+        """``(D, 1, d)``."""
+        return F.softplus(self.raw_lengthscale)
+
+    @property
+    def outputscale(self) -> Tensor:
+        """``(D,)``."""
+        return F.softplus(self.raw_outputscale)
+
+    def variational_covariance_diag(self) -> Tensor:
+        """``(D, M)`` the diagonal of ``S``."""
+        if self.covariance_kind == "mean_field":
+            return self.variational_stddev.abs().clamp_min(1e-8).square()
+        return self.chol_variational_covar.tril().square().sum(-1)
+
+    def kl_divergence(self) -> Tensor:
+        """``sum_D KL(q(u) || N(0, I))`` in whitened coordinates: a scalar."""
+        m = self.variational_mean
+        if self.covariance_kind == "mean_field":
+            var = self.variational_stddev.abs().clamp_min(1e-8).square()
+            trace, logdet = var.sum(-1), var.log().sum(-1)
+        else:
+            chol = self.chol_variational_covar.tril()
+            trace = chol.square().sum((-1, -2))
+            logdet = 2.0 * chol.diagonal(dim1=-2, dim2=-1).abs().clamp_min(1e-8).log().sum(-1)
+        return 0.5 * (trace + m.square().sum(-1) - self.num_inducing - logdet).sum()
+
+    def factorise(self) -> LayerFactors:
+        """Factorise ``K_zz + jitter I`` once; retry with 10x the jitter (up to 1000x) if needed.
+
+        Raises:
+            NumericalError: still not positive definite after the retries.
+        """
+        inv_ls = 1.0 / self.lengthscale
+        z = self.inducing_points * inv_ls
+        z_sqnorm = z.square().sum(-1)
+        scale = self.outputscale.view(-1, 1, 1)
+        sq = (z_sqnorm.unsqueeze(-1) + z_sqnorm.unsqueeze(-2) - 2.0 * z @ z.transpose(-1, -2))
+        k_zz = scale * torch.exp(-0.5 * sq.clamp_min(0.0))
+        eye = torch.eye(self.num_inducing, dtype=k_zz.dtype, device=k_zz.device)
+        jitter = self.jitter
+        for _ in range(4):
+            chol, info = torch.linalg.cholesky_ex(k_zz + jitter * eye)
+            if not bool(info.any()):
+                break
+            log.warning("K_zz not positive definite with jitter %.1e; retrying with %.1e",
+                        jitter, 10 * jitter)
+            jitter *= 10.0
+        else:
+            raise NumericalError(
+                f"K_zz of a {self.in_dim}->{self.out_dim} DSPP layer is not positive definite "
+                f"even with jitter {jitter / 10:.1e}"
+            )
+        l_inv = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
+        l_inv_t = l_inv.transpose(-1, -2)
+        alpha = l_inv_t @ self.variational_mean.unsqueeze(-1)
+        if self.covariance_kind == "mean_field":
+            var_weights, chol_s = (self.variational_covariance_diag() - 1.0).unsqueeze(-1), None
+        else:
+            var_weights, chol_s = None, self.chol_variational_covar.tril()
+        log_k_bias = (self.outputscale.log().view(-1, 1) - 0.5 * z_sqnorm).unsqueeze(-2)
+        return LayerFactors(z, log_k_bias, inv_ls, scale, l_inv_t, alpha, var_weights, chol_s,
+                            jitter)
+
+    def prior_mean(self, x: Tensor) -> Tensor:
+        """``mu(x)``: ``(B, d) -> (D, B)``."""
+        if self.mean_kind == "linear":
+            return (x @ self.mean_weight.t()).t() + self.mean_bias.unsqueeze(-1)
+        return self.mean_constant.unsqueeze(-1).expand(-1, x.shape[0])
+
+    def marginals(self, factors: LayerFactors, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Predictive means and variances of every GP at inputs ``x: (B, d)``: ``(D, B)`` each."""
+        xs = x.unsqueeze(0) * factors.inv_lengthscale  # (D, B, d)
+        # log k(x, z) = log s - |x|^2 / 2 - |z|^2 / 2 + x.z, built as one broadcast add and one
+        # batched matmul: the (D, B, M) kernel is the largest tensor of the forward pass, and
+        # every elementwise op on it costs as much as the matmul.
+        log_k = torch.baddbmm(
+            factors.log_k_bias - 0.5 * xs.square().sum(-1, keepdim=True),
+            xs, factors.z_scaled.transpose(-1, -2),
+        )
+        k_xz = torch.exp(log_k)  # (D, B, M)
+        mean = self.prior_mean(x) + (k_xz @ factors.alpha).squeeze(-1)
+        a_t = k_xz @ factors.l_inv_t  # (D, B, M): the rows of A^T = (L^-1 K_zx)^T
+        prior_var = factors.outputscale.view(-1, 1) + factors.jitter
+        if factors.var_weights is not None:
+            update = (a_t.square() @ factors.var_weights).squeeze(-1)
+        else:
+            assert factors.chol_s is not None
+            update = (a_t @ factors.chol_s).square().sum(-1) - a_t.square().sum(-1)
+        return mean, prior_var + update
+
+    def sigma_inputs(self, mean: Tensor, var: Tensor) -> Tensor:
+        """Inputs of this (non-first) layer from the previous layer's marginals.
+
+        Args:
+            mean, var: ``(n, d)`` (after the first layer, shared by all components) or
+                ``(Q, n, d)``.
+
+        Returns:
+            ``(Q, n, d)``: component ``q`` gets ``mean_q + sqrt(var_q) * xi_q``.
+        """
+        return mean + var.sqrt() * self.sigma_points.unsqueeze(-2)
+
+
+class SigmaPointNetwork(nn.Module):
+    """A chain of :class:`SigmaPointLayer` s whose output is a ``Q``-component mixture.
+
+    With ``reads_inputs=True`` the first layer reads deterministic inputs; a head on top of a
+    shared trunk (``reads_inputs=False``) starts from the trunk's marginals instead.
+    """
+
+    def __init__(self, layers: list[SigmaPointLayer], reads_inputs: bool = True) -> None:
+        super().__init__()
+        firsts = [layer.first for layer in layers]
+        if firsts != [reads_inputs] + [False] * (len(layers) - 1):
+            raise ValueError("only the first layer of a DSPP reads deterministic inputs")
+        self.layers = nn.ModuleList(layers)
+
+    def layer(self, i: int) -> SigmaPointLayer:
+        layer = self.layers[i]
+        assert isinstance(layer, SigmaPointLayer)
+        return layer
+
+    def factorise(self) -> list[LayerFactors]:
+        return [self.layer(i).factorise() for i in range(len(self.layers))]
+
+    def kl_divergence(self) -> Tensor:
+        return torch.stack([self.layer(i).kl_divergence() for i in range(len(self.layers))]).sum()
+
+    def forward_from(
+        self, factors: list[LayerFactors], mean: Tensor, var: Tensor, start: int
+    ) -> tuple[Tensor, Tensor]:
+        """Propagate marginals ``(n, d)`` or ``(Q, n, d)`` through layers ``start, ...``.
+
+        Returns:
+            ``(Q, n, D_out)`` component means and variances (no likelihood noise).
+        """
+        for i in range(start, len(self.layers)):
+            layer = self.layer(i)
+            x = layer.sigma_inputs(mean, var)  # (Q, n, d)
+            q, n = x.shape[0], x.shape[1]
+            m, v = layer.marginals(factors[i], x.reshape(q * n, -1))
+            mean, var = m.t().reshape(q, n, -1), v.t().reshape(q, n, -1)
+        return mean, var
+
+    def first_layer(self, factors: list[LayerFactors], x: Tensor) -> tuple[Tensor, Tensor]:
+        """The first layer on inputs ``(n, d_in)``, evaluated once: ``(n, D_1)`` each."""
+        m, v = self.layer(0).marginals(factors[0], x)
+        return m.t(), v.t()
+
+    def forward(self, factors: list[LayerFactors], x: Tensor) -> tuple[Tensor, Tensor]:
+        """``(n, d_in)`` inputs -> ``(Q, n, D_out)`` component means and variances."""
+        mean, var = self.first_layer(factors, x)
+        return self.forward_from(factors, mean, var, 1)
+
+
+def log_mixture_weights(raw: Tensor) -> Tensor:
+    """``(Q,)`` log mixture weights from unconstrained ``raw`` (GPyTorch's ``quad_weights``)."""
+    return raw - raw.logsumexp(-1)

@@ -1,0 +1,253 @@
+"""GPPO's actor and critic: Deep Sigma-Point Processes with Gaussian likelihoods.
+
+Two architectures (issue 3):
+
+- ``separate``: two DSPPs, as the seed describes: the policy maps ``obs -> hidden -> A`` and
+  the value ``obs -> hidden -> 1``, each with its own mixture weights.
+- ``shared_trunk``: one trunk layer ``obs -> hidden`` feeding a policy head (``A`` GPs) and a
+  value head (one GP) that share the mixture weights, as the authors' code did.
+
+Hidden layers have linear means, output layers constant means. Each output has a Gaussian
+likelihood: per-action-dim noise for the policy, one noise for the value; noises are
+``1e-4 + softplus(raw)``, GPyTorch's ``GreaterThan(1e-4)``. The action distribution is the
+``Q``-component mixture of the seed's section 1 *with* the likelihood noise, and it is what is
+sampled, scored and regularised, so log-probabilities and samples agree.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from gppo.models.dspp import (
+    CovarianceKind,
+    LayerFactors,
+    SigmaPointLayer,
+    SigmaPointNetwork,
+    log_mixture_weights,
+)
+
+Architecture = Literal["separate", "shared_trunk"]
+_LOG_2PI = math.log(2.0 * math.pi)
+NOISE_FLOOR = 1e-4
+
+
+@dataclass
+class Mixture:
+    """A diagonal-Gaussian mixture per input: ``Q`` components over ``n`` inputs.
+
+    Attributes:
+        log_weights: ``(Q,)``.
+        mean: ``(Q, n, k)`` component means.
+        var: ``(Q, n, k)`` component variances, likelihood noise included.
+    """
+
+    log_weights: Tensor
+    mean: Tensor
+    var: Tensor
+
+    def log_prob(self, y: Tensor) -> Tensor:
+        """Exact log-density of ``y: (n, k)`` (logsumexp over components): ``(n,)``."""
+        comp = -0.5 * ((y - self.mean).square() / self.var + self.var.log() + _LOG_2PI).sum(-1)
+        return torch.logsumexp(self.log_weights.unsqueeze(-1) + comp, dim=0)
+
+    def moments(self) -> tuple[Tensor, Tensor]:
+        """Mixture mean and variance ``(n, k)`` each (seed, section 4)."""
+        w = self.log_weights.exp().view(-1, 1, 1)
+        mean = (w * self.mean).sum(0)
+        var = (w * ((self.mean - mean).square() + self.var)).sum(0)
+        return mean, var
+
+    def entropy_lower_bound(self) -> Tensor:
+        """A lower bound on the mixture's entropy, per input: ``(n,)``.
+
+        ``H >= -sum_i w_i log sum_j w_j N(mu_i | mu_j, Sigma_i + Sigma_j)`` (Huber et al. 2008,
+        from Jensen's inequality); exact for one component, deterministic and differentiable,
+        which a Monte Carlo estimate is not. ``tests/test_gppo_model.py`` brackets it by a
+        Monte Carlo estimate.
+        """
+        diff = self.mean.unsqueeze(1) - self.mean.unsqueeze(0)  # (Q, Q, n, k)
+        var = self.var.unsqueeze(1) + self.var.unsqueeze(0)
+        log_n = -0.5 * (diff.square() / var + var.log() + _LOG_2PI).sum(-1)  # (Q, Q, n)
+        inner = torch.logsumexp(self.log_weights.view(1, -1, 1) + log_n, dim=1)  # (Q, n)
+        return -(self.log_weights.exp().unsqueeze(-1) * inner).sum(0)
+
+    def sample(self, generator: torch.Generator | None) -> Tensor:
+        """One draw per input ``(n, k)``: a component per input, then a Gaussian sample."""
+        q, n, _ = self.mean.shape
+        probs = self.log_weights.exp().expand(n, q)
+        idx = torch.multinomial(probs, 1, generator=generator).squeeze(-1)  # (n,)
+        rows = torch.arange(n, device=self.mean.device)
+        mean, var = self.mean[idx, rows], self.var[idx, rows]
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        return mean + var.sqrt() * noise
+
+    def cdf(self, y: Tensor) -> Tensor:
+        """Mixture CDF of scalar outputs ``y: (n,)`` (``k = 1``): ``(n,)``."""
+        z = (y.unsqueeze(0) - self.mean[..., 0]) / self.var[..., 0].sqrt()
+        return (self.log_weights.exp().unsqueeze(-1) * torch.special.ndtr(z)).sum(0)
+
+
+@dataclass
+class Factors:
+    """Per-forward factorisations of every layer (see :class:`gppo.models.dspp.LayerFactors`)."""
+
+    policy: list[LayerFactors]
+    value: list[LayerFactors]
+    trunk: list[LayerFactors]
+
+
+def _network(widths: Sequence[int], m: int, q: int, cov: CovarianceKind, jitter: float,
+             reads_inputs: bool = True, output: bool = True) -> SigmaPointNetwork:
+    """Layers ``widths[0] -> ... -> widths[-1]``: linear means, except a constant mean on the
+    last layer of an ``output`` network."""
+    n = len(widths) - 1
+    layers = [
+        SigmaPointLayer(widths[i], widths[i + 1], m, q,
+                        mean="constant" if output and i == n - 1 else "linear", covariance=cov,
+                        first=reads_inputs and i == 0, jitter=jitter)
+        for i in range(n)
+    ]
+    return SigmaPointNetwork(layers, reads_inputs)
+
+
+class GPActorCritic(nn.Module):
+    """The GPPO model: policy and value DSPPs (or one trunk and two heads).
+
+    Args:
+        obs_dim, act_dim: sizes of observations and actions.
+        architecture: ``separate`` or ``shared_trunk``.
+        policy_hidden, value_hidden: hidden widths (``shared_trunk`` uses ``policy_hidden``
+            for the trunk and ignores ``value_hidden``).
+        num_inducing: ``M``; num_sigma_points: ``Q``.
+        covariance: ``mean_field`` or ``full`` variational covariance.
+        jitter: Cholesky jitter (GPyTorch's jitter_val).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        architecture: Architecture,
+        policy_hidden: Sequence[int],
+        value_hidden: Sequence[int],
+        num_inducing: int,
+        num_sigma_points: int,
+        covariance: CovarianceKind,
+        jitter: float,
+    ) -> None:
+        super().__init__()
+        self.architecture, self.act_dim = architecture, act_dim
+        m, q = num_inducing, num_sigma_points
+        if architecture == "separate":
+            self.policy_net = _network([obs_dim, *policy_hidden, act_dim], m, q, covariance, jitter)
+            self.value_net = _network([obs_dim, *value_hidden, 1], m, q, covariance, jitter)
+            self.raw_policy_weights = nn.Parameter(torch.randn(q))
+            self.raw_value_weights = nn.Parameter(torch.randn(q))
+        else:
+            if not policy_hidden:
+                raise ValueError("shared_trunk needs at least one hidden (trunk) layer")
+            width = policy_hidden[-1]
+            self.trunk = _network([obs_dim, *policy_hidden], m, q, covariance, jitter, output=False)
+            self.policy_head = _network([width, act_dim], m, q, covariance, jitter, False)
+            self.value_head = _network([width, 1], m, q, covariance, jitter, False)
+            self.raw_weights = nn.Parameter(torch.randn(q))
+        self.raw_policy_noise = nn.Parameter(torch.zeros(act_dim))
+        self.raw_value_noise = nn.Parameter(torch.zeros(1))
+
+    @property
+    def policy_noise(self) -> Tensor:
+        """``(A,)`` likelihood noise variances of the policy outputs."""
+        return NOISE_FLOOR + F.softplus(self.raw_policy_noise)
+
+    @property
+    def value_noise(self) -> Tensor:
+        """``(1,)`` likelihood noise variance of the value output."""
+        return NOISE_FLOOR + F.softplus(self.raw_value_noise)
+
+    def factorise(self) -> Factors:
+        """Factorise every layer once (under ``no_grad`` for a frozen rollout cache)."""
+        if self.architecture == "separate":
+            return Factors(self.policy_net.factorise(), self.value_net.factorise(), [])
+        return Factors(self.policy_head.factorise(), self.value_head.factorise(),
+                       self.trunk.factorise())
+
+    def kl_divergence(self) -> Tensor:
+        """Sum of every layer's KL, each counted once (the authors' code counted the trunk's
+        twice, DESIGN.md)."""
+        nets = ([self.policy_net, self.value_net] if self.architecture == "separate"
+                else [self.trunk, self.policy_head, self.value_head])
+        return torch.stack([net.kl_divergence() for net in nets]).sum()
+
+    def _trunk(self, f: Factors, obs: Tensor) -> tuple[Tensor, Tensor]:
+        mean, var = self.trunk.first_layer(f.trunk, obs)
+        if len(self.trunk.layers) > 1:
+            mean, var = self.trunk.forward_from(f.trunk, mean, var, 1)
+        return mean, var
+
+    def policy(self, f: Factors, obs: Tensor) -> Mixture:
+        """The action distribution for ``obs: (n, obs_dim)``: components ``(Q, n, A)``."""
+        if self.architecture == "separate":
+            mean, var = self.policy_net(f.policy, obs)
+            log_w = log_mixture_weights(self.raw_policy_weights)
+        else:
+            h_mean, h_var = self._trunk(f, obs)
+            mean, var = self.policy_head.forward_from(f.policy, h_mean, h_var, 0)
+            log_w = log_mixture_weights(self.raw_weights)
+        return Mixture(log_w, mean, var + self.policy_noise)
+
+    def value(self, f: Factors, obs: Tensor) -> Mixture:
+        """The predictive value distribution (normalised units): components ``(Q, n, 1)``."""
+        if self.architecture == "separate":
+            mean, var = self.value_net(f.value, obs)
+            log_w = log_mixture_weights(self.raw_value_weights)
+        else:
+            h_mean, h_var = self._trunk(f, obs)
+            mean, var = self.value_head.forward_from(f.value, h_mean, h_var, 0)
+            log_w = log_mixture_weights(self.raw_weights)
+        return Mixture(log_w, mean, var + self.value_noise)
+
+    def both(self, f: Factors, obs: Tensor) -> tuple[Mixture, Mixture]:
+        """Policy and value together, evaluating a shared trunk once."""
+        if self.architecture == "separate":
+            return self.policy(f, obs), self.value(f, obs)
+        h_mean, h_var = self._trunk(f, obs)
+        log_w = log_mixture_weights(self.raw_weights)
+        p_mean, p_var = self.policy_head.forward_from(f.policy, h_mean, h_var, 0)
+        v_mean, v_var = self.value_head.forward_from(f.value, h_mean, h_var, 0)
+        return (Mixture(log_w, p_mean, p_var + self.policy_noise),
+                Mixture(log_w, v_mean, v_var + self.value_noise))
+
+
+class GPPolicy(nn.Module):
+    """The acting side of a :class:`GPActorCritic`, for :class:`gppo.agent.Agent`.
+
+    Caches the factorisations while the parameters are unchanged (tracked by their version
+    counters), so evaluation steps cost a few small matrix products.
+    """
+
+    def __init__(self, model: GPActorCritic) -> None:
+        super().__init__()
+        self.model = model
+        self._cache: tuple[int, Factors] | None = None
+
+    def factors(self) -> Factors:
+        version = sum(p._version for p in self.model.parameters())
+        if self._cache is None or self._cache[0] != version:
+            with torch.no_grad():
+                self._cache = (version, self.model.factorise())
+        return self._cache[1]
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
+        """Canonical actions ``(n, A)``: the mixture mean, or a sample from the mixture."""
+        mixture = self.model.policy(self.factors(), obs)
+        if deterministic:
+            return mixture.moments()[0]
+        return mixture.sample(generator)
