@@ -115,7 +115,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
     env_state = payload["env"]
     env = EnvSpec(env_state["env_id"], parse_perturbation(env_state["perturbation"]),
                   int(env_state["num_envs"]), env_state["vectorization"])
-    agent = Agent(modules[entry.policy_module], normalizer, scaler, torch.device(device))  # type: ignore[arg-type]  # nn.Module.eval
+    agent = Agent(entry.make_policy(modules), normalizer, scaler, torch.device(device))
     return Checkpoint(
         algorithm=entry.name, config=config, env=env, seed=int(payload["seed"]), agent=agent,
         modules=modules, optimizer_states=payload["optimizers"],

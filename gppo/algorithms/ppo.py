@@ -22,10 +22,10 @@ from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Minibatch, Rollout
 from gppo.algorithms.losses import explained_variance, normalise_advantages, ppo_terms_and_grads
-from gppo.algorithms.progress import Progress, ProgressCallback
+from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
-from gppo.algorithms.rollout import EnvLoop
+from gppo.algorithms.rollout import EnvLoop, run_iterations
 from gppo.envs.make import EnvSpec, make_vector_env
 from gppo.envs.normalization import ObservationNormalizer, RunningMeanStd
 from gppo.models.backprop import mlp_forward
@@ -109,6 +109,11 @@ class ValueScale:
         self.stats = RunningMeanStd(())
         self._mean, self._std = 0.0, 1.0
 
+    @property
+    def std(self) -> float:
+        """The scale of returns (1 when disabled)."""
+        return self._std
+
     def to_returns(self, v: Tensor) -> Tensor:
         if not self.enabled:
             return v
@@ -130,13 +135,13 @@ class ValueScale:
 
 
 def flatten_rollout(
-    rollout: Rollout, steps: int, config: PPOConfig, device: torch.device
+    rollout: Rollout, steps: int, gamma: float, lam: float, device: torch.device
 ) -> dict[str, Tensor]:
     """GAE over the first ``steps`` rows, then every array flattened to ``(steps * N, ...)``."""
     sl = slice(0, steps)
     advantages, returns = gae(
         rollout.rewards[sl], rollout.values[sl], rollout.next_values[sl],
-        rollout.terminated[sl], rollout.done[sl], config.gamma, config.gae_lambda,
+        rollout.terminated[sl], rollout.done[sl], gamma, lam,
     )
 
     def flat(a: np.ndarray) -> Tensor:
@@ -231,9 +236,6 @@ def train(
     rng = np.random.default_rng(seed)
     loop = EnvLoop(envs, normalizer, scaler, seed, device)
     rollout = Rollout(config.rollout_steps, envs.num_envs, obs_dim, act_dim)
-    returns: list[float] = []
-    lengths: list[int] = []
-
     log_prob_const = 0.5 * math.log(2.0 * math.pi) * act_dim
     frozen: dict[str, Tensor] = {}  # what one rollout's actions need of the frozen parameters
 
@@ -255,31 +257,25 @@ def train(
         log_probs = noise.square().sum(-1).mul_(-0.5).sub_(frozen["log_prob_shift"])
         return actions, log_probs, value_fn(obs)
 
+    def iteration(steps: int) -> dict[str, float]:
+        t0 = time.perf_counter()
+        freeze()
+        loop.collect(rollout, steps, policy_step, value_fn)
+        t1 = time.perf_counter()
+        data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
+        metrics = update(config, policy, value, optimizer, data, value_scale, rng)
+        metrics["time/rollout_s"] = t1 - t0
+        metrics["time/update_s"] = time.perf_counter() - t1
+        return metrics
+
+    agent = Agent(policy, normalizer, scaler, device)
     try:
-        while not budget.done(loop.env_steps, loop.tracker.count):
-            steps = config.rollout_steps
-            left = budget.steps_left(loop.env_steps)
-            if left is not None:  # a shorter last rollout lands exactly on a step budget
-                steps = min(steps, math.ceil(left / envs.num_envs))
-            t0 = time.perf_counter()
-            freeze()
-            loop.collect(rollout, steps, policy_step, value_fn)
-            t1 = time.perf_counter()
-            data = flatten_rollout(rollout, steps, config, device)
-            metrics = update(config, policy, value, optimizer, data, value_scale, rng)
-            metrics["time/rollout_s"] = t1 - t0
-            metrics["time/update_s"] = time.perf_counter() - t1
-            metrics["sps"] = loop.sps
-            ep_returns, ep_lengths, ep_steps = loop.tracker.drain()
-            returns.extend(ep_returns)
-            lengths.extend(ep_lengths)
-            if callback is not None:
-                callback(Progress(loop.env_steps, loop.tracker.count, ep_returns, ep_lengths,
-                                  ep_steps, metrics, Agent(policy, normalizer, scaler, device)))
+        returns, lengths = run_iterations(loop, budget, config.rollout_steps, iteration,
+                                          callback, agent)
     finally:
         envs.close()
     return TrainResult(
-        agent=Agent(policy, normalizer, scaler, device),
+        agent=agent,
         modules=modules,
         optimizers={"optimizer": optimizer},
         env_steps=loop.env_steps,

@@ -18,7 +18,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from gppo.algorithms import ddpg, ppo
+from gppo.agent import Policy
+from gppo.algorithms import ddpg, gppo, ppo
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
@@ -38,7 +39,8 @@ class AlgorithmEntry:
         config_cls: its frozen config dataclass.
         train: ``train(config, env, seed, budget, callback, device) -> TrainResult``.
         build_modules: ``build_modules(config, obs_dim, act_dim) -> {name: module}``.
-        policy_module: which module acts (``policy`` for PPO, ``actor`` for DDPG).
+        make_policy: the acting network from the modules (PPO's ``policy``, DDPG's ``actor``,
+            GPPO's model wrapped with its rollout cache).
         default_num_envs: parallel envs when the caller does not say.
     """
 
@@ -46,7 +48,7 @@ class AlgorithmEntry:
     config_cls: type[Any]
     train: TrainFn
     build_modules: BuildFn
-    policy_module: str
+    make_policy: Callable[[dict[str, nn.Module]], Policy]
     default_num_envs: int
 
     def make_config(self, overrides: Mapping[str, Any] | None = None) -> Any:
@@ -109,9 +111,19 @@ def _coerce(where: str, value: Any, hint: Any) -> Any:
     raise UsageError(f"{where}: unsupported field type {hint}")
 
 
+def _module(name: str) -> Callable[[dict[str, nn.Module]], Policy]:
+    def pick(modules: dict[str, nn.Module]) -> Policy:
+        return modules[name]  # type: ignore[return-value]  # the module implements act()
+
+    return pick
+
+
 ALGORITHMS: dict[str, AlgorithmEntry] = {
-    "ppo": AlgorithmEntry("ppo", ppo.PPOConfig, ppo.train, ppo.build_modules, "policy", 8),
-    "ddpg": AlgorithmEntry("ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules, "actor", 1),
+    "ppo": AlgorithmEntry("ppo", ppo.PPOConfig, ppo.train, ppo.build_modules, _module("policy"), 8),
+    "ddpg": AlgorithmEntry("ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules,
+                           _module("actor"), 1),
+    "gppo": AlgorithmEntry("gppo", gppo.GPPOConfig, gppo.train, gppo.build_modules,
+                           gppo.make_policy, 8),
 }
 
 
@@ -158,4 +170,7 @@ def train(
         raise UsageError(f"device {device!r} asked for, but this machine has no CUDA device")
     if threads is not None:
         torch.set_num_threads(threads)
+    # Kernel values far from the inducing points underflow into float32 denormals, whose
+    # arithmetic is ~100x slower on x86; they carry no information at these scales.
+    torch.set_flush_denormal(True)
     return config, entry.train(config, env, seed, budget, callback, device)

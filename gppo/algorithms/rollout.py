@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -11,8 +12,10 @@ import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
-from gppo.agent import ActionScaler
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
+from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import final_observations
 from gppo.envs.normalization import ObservationNormalizer
@@ -97,3 +100,42 @@ class EnvLoop:
     def sps(self) -> float:
         """Env steps per second since the loop started (wall clock)."""
         return self.env_steps / max(time.perf_counter() - self.started, 1e-9)
+
+
+#: One iteration of an on-policy algorithm: collect ``steps`` rows per env, update, and return
+#: the update's metrics.
+Iteration = Callable[[int], dict[str, float]]
+
+
+def run_iterations(
+    loop: EnvLoop,
+    budget: Budget,
+    rollout_steps: int,
+    iteration: Iteration,
+    callback: ProgressCallback | None,
+    agent: Agent,
+) -> tuple[list[float], list[int]]:
+    """Drive rollout-and-update iterations until ``budget`` is spent (PPO and GPPO).
+
+    The last rollout is shortened so that a step budget is met exactly; an episode budget is
+    checked after each iteration. After every iteration ``callback`` gets a :class:`Progress`.
+
+    Returns:
+        Every completed training episode's return and length, in order.
+    """
+    returns: list[float] = []
+    lengths: list[int] = []
+    while not budget.done(loop.env_steps, loop.tracker.count):
+        steps = rollout_steps
+        left = budget.steps_left(loop.env_steps)
+        if left is not None:
+            steps = min(steps, math.ceil(left / loop.num_envs))
+        metrics = iteration(steps)
+        metrics["sps"] = loop.sps
+        ep_returns, ep_lengths, ep_steps = loop.tracker.drain()
+        returns.extend(ep_returns)
+        lengths.extend(ep_lengths)
+        if callback is not None:
+            callback(Progress(loop.env_steps, loop.tracker.count, ep_returns, ep_lengths,
+                              ep_steps, metrics, agent))
+    return returns, lengths

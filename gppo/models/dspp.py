@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -201,23 +201,22 @@ class SigmaPointLayer(nn.Module):
     def marginals(self, factors: LayerFactors, x: Tensor) -> tuple[Tensor, Tensor]:
         """Predictive means and variances of every GP at inputs ``x: (B, d)``: ``(D, B)`` each."""
         xs = x.unsqueeze(0) * factors.inv_lengthscale  # (D, B, d)
-        # log k(x, z) = log s - |x|^2 / 2 - |z|^2 / 2 + x.z, built as one broadcast add and one
-        # batched matmul: the (D, B, M) kernel is the largest tensor of the forward pass, and
-        # every elementwise op on it costs as much as the matmul.
-        log_k = torch.baddbmm(
-            factors.log_k_bias - 0.5 * xs.square().sum(-1, keepdim=True),
-            xs, factors.z_scaled.transpose(-1, -2),
-        )
-        k_xz = torch.exp(log_k)  # (D, B, M)
-        mean = self.prior_mean(x) + (k_xz @ factors.alpha).squeeze(-1)
-        a_t = k_xz @ factors.l_inv_t  # (D, B, M): the rows of A^T = (L^-1 K_zx)^T
+        # log k(x, z) = [x, -|x|^2/2, 1] . [z, 1, log s - |z|^2/2]: one batched matmul builds
+        # the (D, B, M) log-kernel, the largest tensor of the forward pass.
+        ones = torch.ones_like(xs[..., :1])
+        x_aug = torch.cat([xs, -0.5 * xs.square().sum(-1, keepdim=True), ones], dim=-1)
+        z_aug = torch.cat([factors.z_scaled, torch.ones_like(factors.z_scaled[..., :1]),
+                           factors.log_k_bias.transpose(-1, -2)], dim=-1).transpose(-1, -2)
         prior_var = factors.outputscale.view(-1, 1) + factors.jitter
         if factors.var_weights is not None:
-            update = (a_t.square() @ factors.var_weights).squeeze(-1)
-        else:
-            assert factors.chol_s is not None
-            update = (a_t @ factors.chol_s).square().sum(-1) - a_t.square().sum(-1)
-        return mean, prior_var + update
+            mean_update, var_update = KernelMarginals.apply(
+                x_aug, z_aug, factors.l_inv_t, factors.alpha, factors.var_weights)
+            return self.prior_mean(x) + mean_update, prior_var + var_update
+        assert factors.chol_s is not None
+        k_xz = torch.exp(x_aug @ z_aug)  # (D, B, M)
+        a_t = k_xz @ factors.l_inv_t  # (D, B, M): the rows of A^T = (L^-1 K_zx)^T
+        update = (a_t @ factors.chol_s).square().sum(-1) - a_t.square().sum(-1)
+        return self.prior_mean(x) + (k_xz @ factors.alpha).squeeze(-1), prior_var + update
 
     def sigma_inputs(self, mean: Tensor, var: Tensor) -> Tensor:
         """Inputs of this (non-first) layer from the previous layer's marginals.
@@ -230,6 +229,51 @@ class SigmaPointLayer(nn.Module):
             ``(Q, n, d)``: component ``q`` gets ``mean_q + sqrt(var_q) * xi_q``.
         """
         return mean + var.sqrt() * self.sigma_points.unsqueeze(-2)
+
+
+class KernelMarginals(torch.autograd.Function):
+    """The mean-field marginal updates of a layer, with a hand-written backward.
+
+    Forward, for ``D`` GPs at ``B`` inputs (``M`` inducing points)::
+
+        k     = exp(x_aug @ z_aug)            (D, B, M)   the kernel K_xz
+        mean  = k @ alpha                     (D, B)      K_xz L^-T m
+        a_t   = k @ l_inv_t                   (D, B, M)   (L^-1 K_zx)^T
+        var   = a_t^2 @ c                     (D, B)      sum_m A_m^2 (S_mm - 1)
+
+    Autograd would keep and revisit several ``(D, B, M)`` intermediates; here the backward
+    reuses ``k`` and ``a_t`` and makes five elementwise passes, which is where a CPU spends its
+    time at these sizes (the matmuls are the same). ``tests/test_dspp.py`` checks the result
+    against GPyTorch, ``tests/test_gppo_model.py`` against autograd.
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]  # autograd.Function's signature is untyped
+        ctx: Any, x_aug: Tensor, z_aug: Tensor, l_inv_t: Tensor, alpha: Tensor, c: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        k = torch.bmm(x_aug, z_aug).exp_()
+        mean = torch.bmm(k, alpha).squeeze(-1)
+        a_t = torch.bmm(k, l_inv_t)
+        var = torch.bmm(a_t.square(), c).squeeze(-1)
+        ctx.save_for_backward(x_aug, z_aug, l_inv_t, alpha, c, k, a_t)
+        return mean, var
+
+    @staticmethod
+    def backward(  # type: ignore[override]
+        ctx: Any, d_mean: Tensor, d_var: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        x_aug, z_aug, l_inv_t, alpha, c, k, a_t = ctx.saved_tensors
+        g = a_t * d_var.unsqueeze(-1)  # (D, B, M)
+        d_c = (g * a_t).sum(1).unsqueeze(-1)  # (D, M, 1)
+        g.mul_(2.0 * c.transpose(-1, -2))  # d var / d a_t
+        d_l_inv_t = torch.bmm(k.transpose(-1, -2), g)
+        d_alpha = torch.bmm(k.transpose(-1, -2), d_mean.unsqueeze(-1))
+        d_k = torch.bmm(g, l_inv_t.transpose(-1, -2))
+        d_k.baddbmm_(d_mean.unsqueeze(-1), alpha.transpose(-1, -2))
+        d_log_k = d_k.mul_(k)
+        d_x_aug = torch.bmm(d_log_k, z_aug.transpose(-1, -2))
+        d_z_aug = torch.bmm(x_aug.transpose(-1, -2), d_log_k)
+        return d_x_aug, d_z_aug, d_l_inv_t, d_alpha, d_c
 
 
 class SigmaPointNetwork(nn.Module):

@@ -68,9 +68,11 @@ class Mixture:
         """A lower bound on the mixture's entropy, per input: ``(n,)``.
 
         ``H >= -sum_i w_i log sum_j w_j N(mu_i | mu_j, Sigma_i + Sigma_j)`` (Huber et al. 2008,
-        from Jensen's inequality); exact for one component, deterministic and differentiable,
-        which a Monte Carlo estimate is not. ``tests/test_gppo_model.py`` brackets it by a
-        Monte Carlo estimate.
+        from Jensen's inequality): deterministic and differentiable, which a Monte Carlo estimate
+        is not. For a single Gaussian it is ``k/2 (1 - log 2)`` below the exact entropy (~0.15
+        nats per action dimension); with well-separated components it approaches the exact
+        ``H(weights) + sum_q w_q H(N_q)``. ``tests/test_gppo_model.py`` checks both facts and
+        compares it with a Monte Carlo estimate.
         """
         diff = self.mean.unsqueeze(1) - self.mean.unsqueeze(0)  # (Q, Q, n, k)
         var = self.var.unsqueeze(1) + self.var.unsqueeze(0)

@@ -1,0 +1,290 @@
+"""GPPO: PPO whose actor and critic are Deep Sigma-Point Processes (seed document ``000``).
+
+The objective is the seed's ``L_GPPO``, written here as a loss to minimise::
+
+    loss = -E_t[min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t)]
+           + c1 * E_t[-log p_dspp(V_target_t | s_t)]      # the value mixture's NLL
+           - c2 * E_t[H[pi(.|s_t)]]                       # entropy (a lower bound, see Mixture)
+           + beta * sum_layers KL(q(U) || p(U)) / N        # each layer's KL once
+
+``E_t`` averages over a minibatch, so the KL enters *per datum*: divided by the number of
+transitions ``N`` in the rollout, as GPyTorch's DeepPredictiveLogLikelihood divides it by
+``num_data``. The value NLL is a proper scoring rule on the predictive mixture (not an MSE).
+
+Rollouts act with the mixture policy (a component per env and per step, likelihood noise
+included) from cached factorisations, and GAE uses one Thompson-style sample of the value
+mixture per state (or its mean, by option). Defaults are the authors' Walker2d settings
+(DESIGN.md), except the architecture (the seed's two separate DSPPs by default; the authors'
+shared trunk by option) and the value-target normalisation that DESIGN.md found necessary.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms.budget import Budget
+from gppo.algorithms.buffers import Rollout
+from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
+from gppo.algorithms.ppo import ValueScale, flatten_rollout, minibatch_indices
+from gppo.algorithms.progress import ProgressCallback
+from gppo.algorithms.result import TrainResult
+from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.envs.make import EnvSpec, make_vector_env
+from gppo.envs.normalization import ObservationNormalizer
+from gppo.models.dspp import CovarianceKind, NumericalError
+from gppo.models.flat import clip_grad_norm, flatten_parameters
+from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GPPOConfig:
+    """GPPO's hyperparameters; every field can be overridden by name."""
+
+    rollout_steps: int = 286
+    epochs: int = 9
+    minibatch_size: int = 512
+    gamma: float = 0.999
+    gae_lambda: float = 0.9
+    clip_eps: float = 0.156
+    target_kl: float | None = 0.01
+    """Stop an update's epochs when a minibatch's approximate KL exceeds 1.5x this."""
+    lr: float = 2.54e-3
+    vf_coef: float = 0.574
+    """c1: weight of the value mixture's negative log-likelihood."""
+    ent_coef: float = 2e-6
+    """c2: weight of the entropy bonus."""
+    beta: float = 0.5
+    """Weight of the summed layer KLs (per datum, see the module docstring)."""
+    max_grad_norm: float | None = 0.667
+    architecture: Architecture = "separate"
+    policy_hidden: tuple[int, ...] | None = None
+    """Hidden widths of the policy DSPP (the trunk for ``shared_trunk``); default: (act_dim,)."""
+    value_hidden: tuple[int, ...] | None = None
+    """Hidden widths of the value DSPP (``separate`` only); default: (act_dim,)."""
+    num_inducing: int = 128
+    num_sigma_points: int = 8
+    covariance: CovarianceKind = "mean_field"
+    jitter: float = 1e-2
+    value_estimate: Literal["sample", "mean"] = "sample"
+    """Values for GAE: one sample of the predictive mixture per state (the paper) or its mean."""
+    normalize_advantages: bool = True
+    normalize_obs: bool = True
+    normalize_values: bool = True
+    adam_eps: float = 1e-5
+
+    def __post_init__(self) -> None:
+        positive = ("rollout_steps", "epochs", "minibatch_size", "lr", "num_inducing",
+                    "num_sigma_points", "jitter")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"gppo: {name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError("gppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.beta < 0 or self.vf_coef < 0 or self.ent_coef < 0:
+            raise ValueError("gppo: beta, vf_coef and ent_coef must be >= 0")
+        for name in ("policy_hidden", "value_hidden"):
+            widths = getattr(self, name)
+            if widths is not None and any(w <= 0 for w in widths):
+                raise ValueError(f"gppo: {name} widths must be positive, got {widths}")
+
+
+def build_modules(config: GPPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
+    """The GP actor-critic (call after seeding torch: initialisation is random)."""
+    model = GPActorCritic(
+        obs_dim, act_dim, config.architecture,
+        config.policy_hidden if config.policy_hidden is not None else (act_dim,),
+        config.value_hidden if config.value_hidden is not None else (act_dim,),
+        config.num_inducing, config.num_sigma_points, config.covariance, config.jitter,
+    )
+    return {"model": model}
+
+
+def make_policy(modules: dict[str, nn.Module]) -> GPPolicy:
+    model = modules["model"]
+    assert isinstance(model, GPActorCritic)
+    return GPPolicy(model)
+
+
+def gppo_loss(
+    config: GPPOConfig,
+    model: GPActorCritic,
+    batch: dict[str, Tensor],
+    num_data: int,
+) -> tuple[Tensor, dict[str, Tensor]] | None:
+    """The minibatch loss (module docstring) and its terms; ``None`` to stop early on KL.
+
+    ``batch`` holds ``obs (B, obs_dim)``, ``actions (B, A)``, ``log_probs (B,)``,
+    ``advantages (B,)`` and ``targets (B,)`` (normalised value targets).
+    """
+    factors = model.factorise()
+    policy, value = model.both(factors, batch["obs"])
+    surrogate = clipped_surrogate(policy.log_prob(batch["actions"]), batch["log_probs"],
+                                  batch["advantages"], config.clip_eps)
+    if config.target_kl is not None and surrogate.approx_kl.item() > 1.5 * config.target_kl:
+        return None
+    value_nll = -value.log_prob(batch["targets"].unsqueeze(-1)).mean()
+    entropy = policy.entropy_lower_bound().mean()
+    kl = model.kl_divergence()
+    loss = (surrogate.loss + config.vf_coef * value_nll - config.ent_coef * entropy
+            + config.beta * kl / num_data)
+    terms = {"loss/policy": surrogate.loss, "loss/value_nll": value_nll, "entropy": entropy,
+             "kl": kl, "approx_kl": surrogate.approx_kl, "clip_fraction": surrogate.clip_fraction}
+    return loss, terms
+
+
+@torch.no_grad()
+def uncertainty_metrics(
+    model: GPActorCritic, factors: Factors, obs: Tensor, targets: Tensor, value_std: float
+) -> dict[str, float]:
+    """What GPPO's uncertainty looks like on a rollout, before the update that uses it.
+
+    Args:
+        obs: ``(N, obs_dim)`` the rollout's normalised observations.
+        targets: ``(N,)`` their normalised value targets.
+        value_std: the value-target scale, to report the value std in return units.
+
+    Returns:
+        ``uncertainty/policy_std`` (mean predictive std of the action mixture),
+        ``uncertainty/value_std`` (of the value mixture, return units) and
+        ``calibration/value_50`` / ``calibration/value_90``: the fraction of value targets
+        inside the central 50% / 90% predictive intervals (well calibrated: 0.5 / 0.9).
+    """
+    out: dict[str, list[Tensor]] = {"p": [], "v": [], "c": []}
+    for start in range(0, obs.shape[0], 1024):  # bounded memory on long rollouts
+        sl = slice(start, start + 1024)
+        policy, value = model.both(factors, obs[sl])
+        out["p"].append(policy.moments()[1].sqrt().mean(-1))
+        out["v"].append(value.moments()[1].sqrt().squeeze(-1))
+        out["c"].append(value.cdf(targets[sl]))
+    cdf = torch.cat(out["c"])
+    return {
+        "uncertainty/policy_std": float(torch.cat(out["p"]).mean()),
+        "uncertainty/value_std": float(torch.cat(out["v"]).mean()) * value_std,
+        "calibration/value_50": float(((cdf >= 0.25) & (cdf <= 0.75)).float().mean()),
+        "calibration/value_90": float(((cdf >= 0.05) & (cdf <= 0.95)).float().mean()),
+    }
+
+
+def update(
+    config: GPPOConfig,
+    model: GPActorCritic,
+    optimizer: torch.optim.Optimizer,
+    data: dict[str, Tensor],
+    rng: np.random.Generator,
+    env_steps: int,
+) -> dict[str, float]:
+    """Minibatch epochs of the GPPO loss; raises :class:`NumericalError` on a NaN loss."""
+    n = len(data["targets"])
+    flat_params = [p for group in optimizer.param_groups for p in group["params"]]
+    sums: dict[str, float] = {}
+    n_batches, epochs_done = 0, 0
+    for epoch, idx in minibatch_indices(n, config.minibatch_size, config.epochs, rng):
+        batch = {k: data[k][idx] for k in ("obs", "actions", "log_probs", "advantages", "targets")}
+        out = gppo_loss(config, model, batch, n)
+        if out is None:
+            break
+        loss, terms = out
+        if not torch.isfinite(loss):
+            raise NumericalError(
+                f"GPPO loss is {loss.item()} at env step {env_steps} (epoch {epoch}, "
+                f"minibatch {n_batches}); terms: "
+                + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
+            )
+        optimizer.zero_grad(set_to_none=False)  # in place: the grads are views (models/flat.py)
+        loss.backward()
+        if config.max_grad_norm is not None:
+            clip_grad_norm(flat_params, config.max_grad_norm)
+        optimizer.step()
+        for k, v in terms.items():
+            sums[k] = sums.get(k, 0.0) + v.item()
+        n_batches += 1
+        epochs_done = epoch + 1
+    metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
+    metrics["epochs"] = float(epochs_done)
+    metrics["minibatches"] = float(n_batches)
+    return metrics
+
+
+def train(
+    config: GPPOConfig,
+    env: EnvSpec,
+    seed: int,
+    budget: Budget,
+    callback: ProgressCallback | None = None,
+    device: torch.device | str = "cpu",
+) -> TrainResult:
+    """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
+    device = torch.device(device)
+    torch.manual_seed(seed)
+    envs = make_vector_env(env)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    act_dim = int(np.prod(envs.single_action_space.shape))
+    modules = build_modules(config, obs_dim, act_dim)
+    model = modules["model"]
+    assert isinstance(model, GPActorCritic)
+    model.to(device)
+    optimizer = torch.optim.Adam([flatten_parameters(model)], lr=config.lr, eps=config.adam_eps,
+                                 fused=device.type in ("cpu", "cuda"))
+    normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
+    scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
+    value_scale = ValueScale(config.normalize_values)
+    generator = torch.Generator(device).manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    loop = EnvLoop(envs, normalizer, scaler, seed, device)
+    rollout = Rollout(config.rollout_steps, envs.num_envs, obs_dim, act_dim)
+    frozen: list[Factors] = []  # the factorisations one rollout acts with
+
+    def value_of(mixture: Mixture) -> Tensor:
+        v = mixture.sample(generator) if config.value_estimate == "sample" else mixture.moments()[0]
+        return value_scale.to_returns(v.squeeze(-1))
+
+    def value_fn(obs: Tensor) -> Tensor:
+        return value_of(model.value(frozen[0], obs))
+
+    def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        policy, value = model.both(frozen[0], obs)
+        actions = policy.sample(generator)
+        return actions, policy.log_prob(actions), value_of(value)
+
+    def iteration(steps: int) -> dict[str, float]:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            frozen[:] = [model.factorise()]
+        loop.collect(rollout, steps, policy_step, value_fn)
+        if not np.isfinite(rollout.actions[:steps]).all():
+            raise NumericalError(f"GPPO produced non-finite actions before env step {loop.env_steps}")
+        t1 = time.perf_counter()
+        data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
+        # Calibration first, in the units the rollout's (pre-update) critic predicted in.
+        metrics = uncertainty_metrics(model, frozen[0], data["obs"],
+                                      value_scale.to_normalised(data["returns"]), value_scale.std)
+        value_scale.update(data["returns"].cpu().numpy())
+        data["targets"] = value_scale.to_normalised(data["returns"])
+        if config.normalize_advantages:
+            data["advantages"] = normalise_advantages(data["advantages"])
+        metrics |= update(config, model, optimizer, data, rng, loop.env_steps)
+        metrics["time/rollout_s"] = t1 - t0
+        metrics["time/update_s"] = time.perf_counter() - t1
+        return metrics
+
+    agent = Agent(make_policy(modules), normalizer, scaler, device)  # type: ignore[arg-type]  # nn.Module.eval
+    try:
+        returns, lengths = run_iterations(loop, budget, config.rollout_steps, iteration,
+                                          callback, agent)
+    finally:
+        envs.close()
+    return TrainResult(
+        agent=agent, modules=modules, optimizers={"optimizer": optimizer},
+        env_steps=loop.env_steps, episodes=loop.tracker.count, episode_returns=returns,
+        episode_lengths=lengths, extra_state={"value_scale": value_scale.stats.state_dict()},
+    )

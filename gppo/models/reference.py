@@ -1,0 +1,129 @@
+"""GPyTorch's stock DSPP, built with the parameters of one of our models.
+
+This is the reference that our marginal-only DSPP (``gppo.models.dspp``) must equal: the
+equivalence test (``tests/test_dspp.py``) and the speed benchmark (``benchmarks/gppo_speed.py``)
+both build it from a :class:`~gppo.models.gp_actor_critic.GPActorCritic` with the ``separate``
+architecture, copy every parameter, and compare. Nothing in training uses it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gpytorch
+import torch
+from gpytorch.distributions import MultivariateNormal
+from gpytorch.kernels import RBFKernel, ScaleKernel
+from gpytorch.means import ConstantMean, LinearMean
+from gpytorch.models.deep_gps.dspp import DSPP, DSPPLayer
+from gpytorch.variational import (
+    CholeskyVariationalDistribution,
+    MeanFieldVariationalDistribution,
+    VariationalStrategy,
+)
+from torch import Tensor, nn
+
+from gppo.models.dspp import SigmaPointLayer, SigmaPointNetwork
+from gppo.models.gp_actor_critic import GPActorCritic
+
+
+class ReferenceLayer(DSPPLayer):  # type: ignore[misc]  # gpytorch ships no types
+    """A GPyTorch ``DSPPLayer`` holding a copy of one :class:`SigmaPointLayer`'s parameters.
+
+    ``squeeze`` builds a single-output layer without the output batch dimension (GPyTorch's
+    ``output_dims=None``), as the value head of a DSPP is usually written.
+    """
+
+    def __init__(self, ours: SigmaPointLayer, num_sigma_points: int, squeeze: bool) -> None:
+        d, D, M = ours.in_dim, ours.out_dim, ours.num_inducing
+        batch = torch.Size([]) if squeeze else torch.Size([D])
+        shape = (M, d) if squeeze else (D, M, d)
+        dist_cls = (MeanFieldVariationalDistribution if ours.covariance_kind == "mean_field"
+                    else CholeskyVariationalDistribution)
+        dtype = ours.inducing_points.dtype
+        strategy = VariationalStrategy(self, torch.zeros(shape, dtype=dtype),
+                                       dist_cls(M, batch_shape=batch),
+                                       learn_inducing_locations=True, jitter_val=ours.jitter)
+        super().__init__(strategy, d, None if squeeze else D, num_quad_sites=num_sigma_points)
+        self.mean_module = (LinearMean(d, batch_shape=batch) if ours.mean_kind == "linear"
+                            else ConstantMean(batch_shape=batch))
+        self.covar_module = ScaleKernel(RBFKernel(ard_num_dims=d, batch_shape=batch),
+                                        batch_shape=batch)
+        self.to(dtype)
+        # Our parameters are copied in below; GPyTorch must not re-initialise q(u) on first use.
+        self.variational_strategy.variational_params_initialized.fill_(1)
+        self.ours = [ours]  # a list, so that it is not registered as a submodule
+        with torch.no_grad():
+            for name, param in self.parameter_pairs().items():
+                param.copy_(getattr(ours, name).reshape(param.shape))
+
+    def forward(self, x: Tensor) -> MultivariateNormal:
+        return MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    def parameter_pairs(self) -> dict[str, nn.Parameter]:
+        """GPyTorch's parameters under our parameter names."""
+        ours = self.ours[0]
+        vs = self.variational_strategy
+        dist = vs._variational_distribution
+        pairs: dict[str, Any] = {
+            "inducing_points": vs.inducing_points,
+            "raw_lengthscale": self.covar_module.base_kernel.raw_lengthscale,
+            "raw_outputscale": self.covar_module.raw_outputscale,
+            "variational_mean": dist.variational_mean,
+        }
+        if ours.mean_kind == "linear":
+            pairs |= {"mean_weight": self.mean_module.weights, "mean_bias": self.mean_module.bias}
+        else:
+            pairs["mean_constant"] = self.mean_module.raw_constant
+        if ours.covariance_kind == "mean_field":
+            pairs["variational_stddev"] = dist._variational_stddev
+        else:
+            pairs["chol_variational_covar"] = dist.chol_variational_covar
+        if not ours.first:
+            pairs["sigma_points"] = self.quad_sites
+        return pairs
+
+
+class ReferenceNetwork(DSPP):  # type: ignore[misc]  # gpytorch ships no types
+    """A two-layer GPyTorch DSPP equal to one of our :class:`SigmaPointNetwork` s."""
+
+    def __init__(self, ours: SigmaPointNetwork, raw_weights: Tensor, squeeze_output: bool) -> None:
+        if len(ours.layers) != 2:
+            raise ValueError("the reference is built for two-layer DSPPs")
+        q = raw_weights.shape[0]
+        super().__init__(q)
+        self.first = ReferenceLayer(ours.layer(0), q, squeeze=False)
+        self.second = ReferenceLayer(ours.layer(1), q, squeeze=squeeze_output)
+        self.to(raw_weights.dtype)
+        with torch.no_grad():
+            self.raw_quad_weights.copy_(raw_weights)
+
+    def forward(self, x: Tensor) -> Any:
+        return self.second(self.first(x))
+
+
+class ReferenceActorCritic(nn.Module):
+    """GPyTorch DSPPs and likelihoods equal to a ``separate`` :class:`GPActorCritic`."""
+
+    def __init__(self, model: GPActorCritic) -> None:
+        super().__init__()
+        if model.architecture != "separate":
+            raise ValueError("the reference is built for the separate architecture")
+        dtype = model.raw_policy_noise.dtype
+        self.policy = ReferenceNetwork(model.policy_net, model.raw_policy_weights, False)
+        self.value = ReferenceNetwork(model.value_net, model.raw_value_weights, True)
+        self.policy_likelihood = gpytorch.likelihoods.MultitaskGaussianLikelihood(
+            num_tasks=model.act_dim, rank=0, has_global_noise=False).to(dtype)
+        self.value_likelihood = gpytorch.likelihoods.GaussianLikelihood().to(dtype)
+        with torch.no_grad():
+            self.policy_likelihood.raw_task_noises.copy_(model.raw_policy_noise)
+            self.value_likelihood.noise_covar.raw_noise.copy_(model.raw_value_noise)
+
+    def loss(self, obs: Tensor, actions: Tensor, targets: Tensor, num_data: int,
+             beta: float) -> Tensor:
+        """Sum of the two DeepPredictiveLogLikelihoods (policy on ``actions (n, A)``, value on
+        ``targets (n,)``): mean mixture log-likelihoods minus ``beta * KL / num_data``."""
+        mll = gpytorch.mlls.DeepPredictiveLogLikelihood
+        pol = mll(self.policy_likelihood, self.policy, num_data=num_data, beta=beta)
+        val = mll(self.value_likelihood, self.value, num_data=num_data, beta=beta)
+        return pol(self.policy(obs), actions) + val(self.value(obs), targets)  # type: ignore[no-any-return]

@@ -1,0 +1,168 @@
+"""GPPO's model and objective: mixture maths, the fused kernel backward, the loss by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
+from gppo.models.dspp import KernelMarginals, NumericalError, SigmaPointLayer
+from gppo.models.gp_actor_critic import GPActorCritic, Mixture
+
+F64 = torch.float64
+
+
+def _mixture(n: int = 3, k: int = 2, q: int = 4, seed: int = 0) -> Mixture:
+    g = torch.Generator().manual_seed(seed)
+    raw = torch.randn(q, generator=g, dtype=F64)
+    return Mixture(raw - raw.logsumexp(0), 2 * torch.randn(q, n, k, generator=g, dtype=F64),
+                   0.2 + torch.rand(q, n, k, generator=g, dtype=F64))
+
+
+def test_mixture_moments_match_monte_carlo() -> None:
+    mixture = _mixture()
+    draws = torch.stack([mixture.sample(torch.Generator().manual_seed(s)) for s in range(20000)])
+    mean, var = mixture.moments()
+    torch.testing.assert_close(draws.mean(0), mean, atol=0.06, rtol=0)
+    torch.testing.assert_close(draws.var(0), var, atol=0.0, rtol=0.05)
+
+
+def test_one_dimensional_mixture_density_integrates_to_one() -> None:
+    mixture = _mixture(n=1, k=1)
+    grid = torch.linspace(-25, 25, 200001, dtype=F64)
+    density = mixture.log_prob(grid.view(-1, 1, 1).expand(-1, 1, 1).reshape(-1, 1)).exp()
+    # log_prob broadcasts over inputs: evaluate the single input's mixture at every grid point.
+    one = Mixture(mixture.log_weights, mixture.mean.expand(-1, grid.numel(), -1),
+                  mixture.var.expand(-1, grid.numel(), -1))
+    density = one.log_prob(grid.unsqueeze(-1)).exp()
+    integral = torch.trapezoid(density, grid)
+    assert abs(integral.item() - 1.0) < 1e-6
+
+
+def test_log_prob_is_logsumexp_of_weighted_components() -> None:
+    mixture = _mixture(n=2, k=3)
+    y = torch.randn(2, 3, dtype=F64)
+    expected = torch.zeros(2, dtype=F64)
+    for i in range(2):
+        total = 0.0
+        for q in range(mixture.mean.shape[0]):
+            dens = 1.0
+            for j in range(3):
+                m, v = mixture.mean[q, i, j].item(), mixture.var[q, i, j].item()
+                dens *= math.exp(-0.5 * (y[i, j].item() - m) ** 2 / v) / math.sqrt(2 * math.pi * v)
+            total += math.exp(mixture.log_weights[q].item()) * dens
+        expected[i] = math.log(total)
+    torch.testing.assert_close(mixture.log_prob(y), expected)
+
+
+def test_entropy_lower_bound_against_monte_carlo_and_closed_forms() -> None:
+    mixture = _mixture(n=3, k=2, q=4)
+    draws = torch.stack([mixture.sample(torch.Generator().manual_seed(s)) for s in range(20000)])
+    entropy_mc = -torch.stack([mixture.log_prob(d) for d in draws]).mean(0)
+    bound = mixture.entropy_lower_bound()
+    assert torch.all(bound <= entropy_mc + 0.02)
+    assert torch.all(bound >= entropy_mc - 1.0)  # a useful bound, not an arbitrary number
+    # One Gaussian: exactly k/2 (1 - log 2) below the exact entropy.
+    single = Mixture(torch.zeros(1, dtype=F64), mixture.mean[:1], mixture.var[:1])
+    exact = 0.5 * (torch.log(2 * math.pi * math.e * single.var[0])).sum(-1)
+    torch.testing.assert_close(single.entropy_lower_bound(), exact - (1 - math.log(2)))
+    # Far-apart components: H(weights) + sum_q w_q H(N_q) minus the same per-component gap.
+    far = Mixture(mixture.log_weights, 1e3 * mixture.mean, mixture.var)
+    w = mixture.log_weights.exp()
+    h_comp = 0.5 * torch.log(2 * math.pi * math.e * mixture.var).sum(-1)  # (Q, n)
+    separated = -(w * w.log()).sum() + (w.unsqueeze(-1) * h_comp).sum(0)
+    torch.testing.assert_close(far.entropy_lower_bound(), separated - (1 - math.log(2)))
+
+
+def test_fused_kernel_backward_matches_autograd() -> None:
+    torch.manual_seed(0)
+    shapes = [(3, 20, 7), (3, 7, 5), (3, 5, 5), (3, 5, 1), (3, 5, 1)]
+    inputs = [0.3 * torch.randn(s, dtype=F64, requires_grad=True) for s in shapes]
+    mean, var = KernelMarginals.apply(*inputs)
+    g_mean, g_var = torch.randn_like(mean), torch.randn_like(var)
+    grads = torch.autograd.grad((mean * g_mean).sum() + (var * g_var).sum(), inputs)
+    x_aug, z_aug, l_inv_t, alpha, c = inputs
+    k = torch.exp(x_aug @ z_aug)
+    ref_mean, ref_var = (k @ alpha).squeeze(-1), ((k @ l_inv_t).square() @ c).squeeze(-1)
+    ref = torch.autograd.grad((ref_mean * g_mean).sum() + (ref_var * g_var).sum(), inputs)
+    torch.testing.assert_close(mean, ref_mean)
+    torch.testing.assert_close(var, ref_var)
+    for ours, theirs in zip(grads, ref, strict=True):
+        torch.testing.assert_close(ours, theirs)
+    assert torch.autograd.gradcheck(KernelMarginals.apply, inputs)
+
+
+def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() -> None:
+    torch.manual_seed(0)
+    layer = SigmaPointLayer(1, 1, 8, 4, "linear", "mean_field", first=True, jitter=1e-7)
+    with torch.no_grad():
+        layer.inducing_points.zero_()  # eight identical inducing points: K_zz has rank one
+        layer.raw_outputscale.fill_(5.0)
+    factors = layer.factorise()
+    assert factors.jitter > 1e-7  # retried with more jitter
+    layer.jitter = -10.0  # no amount of 10x retries can make this positive definite
+    with pytest.raises(NumericalError, match="not positive definite"):
+        layer.factorise()
+
+
+def test_objective_on_two_samples_against_a_hand_computation() -> None:
+    """L = surrogate + c1 * value NLL - c2 * H + beta * KL / N, term by term with floats."""
+    torch.manual_seed(3)
+    config = GPPOConfig(num_inducing=4, num_sigma_points=2, policy_hidden=(2,), value_hidden=(2,),
+                        clip_eps=0.2, vf_coef=0.7, ent_coef=0.3, beta=0.5, target_kl=None)
+    model = build_modules(config, 3, 1)["model"]
+    assert isinstance(model, GPActorCritic)
+    model = model.to(F64)
+    obs = torch.randn(2, 3, dtype=F64)
+    actions = torch.tensor([[0.4], [-1.1]], dtype=F64)
+    old_log_probs = torch.tensor([-1.0, -1.6], dtype=F64)
+    advantages = torch.tensor([1.5, -0.8], dtype=F64)
+    targets = torch.tensor([0.3, -0.2], dtype=F64)
+    batch = {"obs": obs, "actions": actions, "log_probs": old_log_probs,
+             "advantages": advantages, "targets": targets}
+    out = gppo_loss(config, model, batch, num_data=10)
+    assert out is not None
+    loss, terms = out
+
+    with torch.no_grad():
+        policy, value = model.both(model.factorise(), obs)
+    w = policy.log_weights.exp().tolist()
+    wv = value.log_weights.exp().tolist()
+
+    def log_mix(weights: list[float], means: list[float], variances: list[float], y: float) -> float:
+        return math.log(sum(wq * math.exp(-0.5 * (y - m) ** 2 / v) / math.sqrt(2 * math.pi * v)
+                            for wq, m, v in zip(weights, means, variances, strict=True)))
+
+    surrogate, nll = 0.0, 0.0
+    for i in range(2):
+        logp = log_mix(w, policy.mean[:, i, 0].tolist(), policy.var[:, i, 0].tolist(),
+                       actions[i, 0].item())
+        ratio = math.exp(logp - old_log_probs[i].item())
+        clipped = min(max(ratio, 0.8), 1.2)
+        surrogate += -min(ratio * advantages[i].item(), clipped * advantages[i].item()) / 2
+        nll += -log_mix(wv, value.mean[:, i, 0].tolist(), value.var[:, i, 0].tolist(),
+                        targets[i].item()) / 2
+    kl = 0.0
+    for net in (model.policy_net, model.value_net):
+        for layer in net.layers:
+            m = layer.variational_mean.detach().numpy()
+            s2 = np.square(layer.variational_stddev.detach().numpy())
+            kl += 0.5 * float(np.sum(s2 + m**2 - 1 - np.log(s2)))
+    entropy = terms["entropy"].item()
+    expected = surrogate + 0.7 * nll - 0.3 * entropy + 0.5 * kl / 10
+    assert terms["loss/policy"].item() == pytest.approx(surrogate, rel=1e-10)
+    assert terms["loss/value_nll"].item() == pytest.approx(nll, rel=1e-10)
+    assert terms["kl"].item() == pytest.approx(kl, rel=1e-10)
+    assert loss.item() == pytest.approx(expected, rel=1e-10)
+
+
+def test_kl_counts_each_layer_once_in_the_shared_trunk() -> None:
+    torch.manual_seed(0)
+    model = GPActorCritic(3, 2, "shared_trunk", (2,), (), 4, 2, "mean_field", 1e-3)
+    per_layer = [layer.kl_divergence() for net in (model.trunk, model.policy_head, model.value_head)
+                 for layer in net.layers]
+    assert len(per_layer) == 3
+    torch.testing.assert_close(model.kl_divergence(), torch.stack(per_layer).sum())
