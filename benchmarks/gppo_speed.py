@@ -57,8 +57,11 @@ def main() -> None:
     def ours_step() -> None:
         model.zero_grad()
         pol, val = model.both(model.factorise(), obs)
-        loss = (pol.log_prob(actions).mean() + val.log_prob(targets.unsqueeze(-1)).mean()
-                - 0.5 * model.kl_divergence() / 2288)
+        loss = (
+            pol.log_prob(actions).mean()
+            + val.log_prob(targets.unsqueeze(-1)).mean()
+            - 0.5 * model.kl_divergence() / 2288
+        )
         (-loss).backward()
 
     def ref_step() -> None:
@@ -80,14 +83,20 @@ def main() -> None:
         component = torch.multinomial(ref.policy.quad_weights.exp().expand(8, Q), 1).squeeze(-1)
         out.mean[component, torch.arange(8)] + out.variance[component, torch.arange(8)].sqrt()
 
-    print(f"Walker2d sizes (17->6->6 actor, 17->6->1 value, M={M}, Q={Q}), float32, "
-          f"{args.threads} torch threads, median of {args.reps}")
+    print(
+        f"Walker2d sizes (17->6->6 actor, 17->6->1 value, M={M}, Q={Q}), float32, "
+        f"{args.threads} torch threads, median of {args.reps}"
+    )
     t_ref, t_ours = timed(ref_step, args.reps), timed(ours_step, args.reps)
-    print(f"training minibatch {BATCH}, fwd+bwd: GPyTorch {t_ref * 1e3:8.1f} ms   ours "
-          f"{t_ours * 1e3:7.1f} ms   speed-up {t_ref / t_ours:5.1f}x")
+    print(
+        f"training minibatch {BATCH}, fwd+bwd: GPyTorch {t_ref * 1e3:8.1f} ms   ours "
+        f"{t_ours * 1e3:7.1f} ms   speed-up {t_ref / t_ours:5.1f}x"
+    )
     a_ref, a_ours = timed(ref_act, 50 * args.reps), timed(ours_act, 200 * args.reps)
-    print(f"one action, 8 envs:              GPyTorch {a_ref * 1e3:8.2f} ms   ours "
-          f"{a_ours * 1e3:7.3f} ms   speed-up {a_ref / a_ours:5.1f}x")
+    print(
+        f"one action, 8 envs:              GPyTorch {a_ref * 1e3:8.2f} ms   ours "
+        f"{a_ours * 1e3:7.3f} ms   speed-up {a_ref / a_ours:5.1f}x"
+    )
 
     env = EnvSpec("Walker2d-v5", num_envs=8)
     rates = {}
@@ -95,9 +104,11 @@ def main() -> None:
         t0 = time.perf_counter()
         train(name, env, 0, Budget(args.train_steps))
         rates[name] = args.train_steps / (time.perf_counter() - t0)
-    print(f"end to end, Walker2d-v5, 8 envs, 1 thread, {args.train_steps} steps: PPO "
-          f"{rates['ppo']:7.0f} env-steps/s   GPPO {rates['gppo']:7.0f}   GPPO/PPO "
-          f"{rates['gppo'] / rates['ppo']:5.2f}")
+    print(
+        f"end to end, Walker2d-v5, 8 envs, 1 thread, {args.train_steps} steps: PPO "
+        f"{rates['ppo']:7.0f} env-steps/s   GPPO {rates['gppo']:7.0f}   GPPO/PPO "
+        f"{rates['gppo'] / rates['ppo']:5.2f}"
+    )
 
 
 if __name__ == "__main__":

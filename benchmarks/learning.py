@@ -1,7 +1,11 @@
-"""Learning quality on the quick tasks: PPO on InvertedPendulum-v5, DDPG on Pendulum-v1.
+"""Learning quality on the quick tasks: PPO and GPPO on InvertedPendulum-v5, DDPG on Pendulum-v1.
 
-Each algorithm trains with its default hyperparameters for several seeds; the final agent is
-evaluated deterministically. Printed per seed: the mean of the last 10 training episodes and the
+PPO and DDPG train with their default hyperparameters. GPPO's defaults are the authors'
+Walker2d settings; on InvertedPendulum (one action dimension) it uses the settings that
+DESIGN.md found to work there: a value DSPP of hidden width 8 (width 1 is a bottleneck), rollouts
+of 256 steps, 5 epochs, lr 3e-3, clip 0.2, gamma 0.99, lambda 0.95. Each runs several seeds; the
+final agent is evaluated deterministically. Printed per seed: the mean of the last 10 training
+episodes and the
 evaluation mean; then whether every seed cleared the documented threshold:
 
 - InvertedPendulum-v5: 1000 is the maximum return (the pole never falls); threshold 900.
@@ -30,17 +34,28 @@ class Task:
     env_id: str
     steps: int
     threshold: float
+    overrides: tuple[tuple[str, object], ...] = ()
 
 
+GPPO_PENDULUM = (
+    ("value_hidden", (8,)),
+    ("rollout_steps", 256),
+    ("epochs", 5),
+    ("lr", 3e-3),
+    ("clip_eps", 0.2),
+    ("gamma", 0.99),
+    ("gae_lambda", 0.95),
+)
 TASKS = (
     Task("ppo", "InvertedPendulum-v5", 100_000, 900.0),
+    Task("gppo", "InvertedPendulum-v5", 100_000, 900.0, GPPO_PENDULUM),
     Task("ddpg", "Pendulum-v1", 30_000, -200.0),
 )
 
 
 def run(task: Task, seed: int) -> tuple[Task, int, float, float]:
-    env = EnvSpec(task.env_id, num_envs=8 if task.algorithm == "ppo" else 1)
-    _, result = train(task.algorithm, env, seed, Budget(task.steps))
+    env = EnvSpec(task.env_id, num_envs=1 if task.algorithm == "ddpg" else 8)
+    _, result = train(task.algorithm, env, seed, Budget(task.steps), dict(task.overrides))
     last10 = float(np.mean(result.episode_returns[-10:]))
     ev = evaluate(result.agent, env, episodes=20, seed=seed + 10_000)
     return task, seed, last10, ev.mean
@@ -59,7 +74,10 @@ def main() -> None:
         evals = [r[3] for r in rows]
         print(f"{task.algorithm} {task.env_id} {task.steps:,} steps, threshold {task.threshold:g}")
         for _, seed, last10, ev in rows:
-            print(f"  seed {seed}: last 10 training episodes {last10:8.1f}   evaluation (20 ep.) {ev:8.1f}")
+            print(
+                f"  seed {seed}: last 10 training episodes {last10:8.1f}   "
+                f"evaluation (20 ep.) {ev:8.1f}"
+            )
         ok = all(e >= task.threshold for e in evals)
         print(f"  evaluation mean over seeds {np.mean(evals):.1f}; all seeds >= threshold: {ok}")
 

@@ -26,17 +26,40 @@ from gppo.algorithms import Budget, train
 from gppo.envs import EnvSpec, make_vector_env
 
 ENV = "Walker2d-v5"
-PPO = {"num_envs": 8, "n_steps": 256, "batch": 64, "epochs": 10, "hidden": [64, 64],
-       "gamma": 0.99, "lam": 0.95, "lr": 3e-4}
-DDPG = {"batch": 256, "hidden": [256, 256], "learning_starts": 1000, "every": 50,
-        "gamma": 0.99, "rho": 0.995, "lr": 1e-3, "noise": 0.1}
+PPO = {
+    "num_envs": 8,
+    "n_steps": 256,
+    "batch": 64,
+    "epochs": 10,
+    "hidden": [64, 64],
+    "gamma": 0.99,
+    "lam": 0.95,
+    "lr": 3e-4,
+}
+DDPG = {
+    "batch": 256,
+    "hidden": [256, 256],
+    "learning_starts": 1000,
+    "every": 50,
+    "gamma": 0.99,
+    "rho": 0.995,
+    "lr": 1e-3,
+    "noise": 0.1,
+}
 
 
 def ours_ppo(steps: int) -> None:
-    overrides = {"rollout_steps": PPO["n_steps"], "minibatch_size": PPO["batch"],
-                 "epochs": PPO["epochs"], "hidden": PPO["hidden"], "target_kl": None,
-                 "gamma": PPO["gamma"], "gae_lambda": PPO["lam"], "policy_lr": PPO["lr"],
-                 "value_lr": PPO["lr"]}
+    overrides = {
+        "rollout_steps": PPO["n_steps"],
+        "minibatch_size": PPO["batch"],
+        "epochs": PPO["epochs"],
+        "hidden": PPO["hidden"],
+        "target_kl": None,
+        "gamma": PPO["gamma"],
+        "gae_lambda": PPO["lam"],
+        "policy_lr": PPO["lr"],
+        "value_lr": PPO["lr"],
+    }
     train("ppo", EnvSpec(ENV, num_envs=PPO["num_envs"]), 0, Budget(steps), overrides)
 
 
@@ -46,35 +69,63 @@ def sb3_ppo(steps: int) -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     env = make_vec_env(ENV, n_envs=PPO["num_envs"], vec_env_cls=DummyVecEnv, seed=0)
-    model = SB3PPO("MlpPolicy", env, n_steps=PPO["n_steps"], batch_size=PPO["batch"],
-                   n_epochs=PPO["epochs"], gamma=PPO["gamma"], gae_lambda=PPO["lam"],
-                   learning_rate=PPO["lr"], target_kl=None, device="cpu", seed=0,
-                   policy_kwargs={"net_arch": {"pi": PPO["hidden"], "vf": PPO["hidden"]}})
+    model = SB3PPO(
+        "MlpPolicy",
+        env,
+        n_steps=PPO["n_steps"],
+        batch_size=PPO["batch"],
+        n_epochs=PPO["epochs"],
+        gamma=PPO["gamma"],
+        gae_lambda=PPO["lam"],
+        learning_rate=PPO["lr"],
+        target_kl=None,
+        device="cpu",
+        seed=0,
+        policy_kwargs={"net_arch": {"pi": PPO["hidden"], "vf": PPO["hidden"]}},
+    )
     model.learn(steps)
 
 
 def ours_ddpg(steps: int) -> None:
-    overrides = {"batch_size": DDPG["batch"], "hidden": DDPG["hidden"],
-                 "start_steps": DDPG["learning_starts"], "update_after": DDPG["learning_starts"],
-                 "update_every": DDPG["every"], "gamma": DDPG["gamma"], "polyak": DDPG["rho"],
-                 "policy_lr": DDPG["lr"], "q_lr": DDPG["lr"], "exploration_noise": DDPG["noise"]}
+    overrides = {
+        "batch_size": DDPG["batch"],
+        "hidden": DDPG["hidden"],
+        "start_steps": DDPG["learning_starts"],
+        "update_after": DDPG["learning_starts"],
+        "update_every": DDPG["every"],
+        "gamma": DDPG["gamma"],
+        "polyak": DDPG["rho"],
+        "policy_lr": DDPG["lr"],
+        "q_lr": DDPG["lr"],
+        "exploration_noise": DDPG["noise"],
+    }
     train("ddpg", EnvSpec(ENV, num_envs=1), 0, Budget(steps), overrides)
 
 
 def sb3_ddpg(steps: int, every: int = DDPG["every"]) -> None:
     """SB3 at our schedule: ``every`` env steps, then ``every`` gradient steps."""
+    import gymnasium as gym
     from stable_baselines3 import DDPG as SB3DDPG
     from stable_baselines3.common.noise import NormalActionNoise
 
-    import gymnasium as gym
-
     env = gym.make(ENV)
     noise = NormalActionNoise(np.zeros(6), DDPG["noise"] * np.ones(6))
-    model = SB3DDPG("MlpPolicy", env, batch_size=DDPG["batch"], learning_starts=DDPG["learning_starts"],
-                    train_freq=every, gradient_steps=every, gamma=DDPG["gamma"],
-                    tau=1.0 - DDPG["rho"], learning_rate=DDPG["lr"], action_noise=noise,
-                    buffer_size=steps, device="cpu", seed=0,
-                    policy_kwargs={"net_arch": DDPG["hidden"]})
+    model = SB3DDPG(
+        "MlpPolicy",
+        env,
+        batch_size=DDPG["batch"],
+        learning_starts=DDPG["learning_starts"],
+        train_freq=every,
+        gradient_steps=every,
+        gamma=DDPG["gamma"],
+        tau=1.0 - DDPG["rho"],
+        learning_rate=DDPG["lr"],
+        action_noise=noise,
+        buffer_size=steps,
+        device="cpu",
+        seed=0,
+        policy_kwargs={"net_arch": DDPG["hidden"]},
+    )
     model.learn(steps)
 
 
@@ -115,8 +166,10 @@ def main() -> None:
             b.append(rate(theirs, steps))
             e.append(rate(lambda s, n=num_envs: env_alone(s, n), steps))
         ma, mb, me = statistics.median(a), statistics.median(b), statistics.median(e)
-        print(f"{name} ours {ma:8.0f}  SB3 {mb:8.0f}  ratio ours/SB3 {ma / mb:5.2f}  "
-              f"env alone ({num_envs} envs) {me:8.0f}  ours/env {ma / me:5.2f}")
+        print(
+            f"{name} ours {ma:8.0f}  SB3 {mb:8.0f}  ratio ours/SB3 {ma / mb:5.2f}  "
+            f"env alone ({num_envs} envs) {me:8.0f}  ours/env {ma / me:5.2f}"
+        )
         print(f"      rounds: ours {[round(x) for x in a]}  SB3 {[round(x) for x in b]}")
 
 

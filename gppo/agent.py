@@ -42,12 +42,13 @@ class ActionScaler:
 
     def to_env(self, canonical: np.ndarray) -> np.ndarray:
         """``(B, act_dim)`` canonical actions -> env actions, clipped to the bounds."""
-        out = canonical * self._half + self._centre
-        return np.clip(out, self.low, self.high)
+        out: np.ndarray = np.clip(canonical * self._half + self._centre, self.low, self.high)
+        return out
 
     def to_canonical(self, env_actions: np.ndarray) -> np.ndarray:
         """Inverse map for actions already inside the bounds (used for uniform exploration)."""
-        return ((env_actions - self._centre) / self._half).astype(np.float32)
+        out: np.ndarray = ((env_actions - self._centre) / self._half).astype(np.float32)
+        return out
 
 
 class Agent:

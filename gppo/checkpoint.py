@@ -55,8 +55,12 @@ def save_checkpoint(
         "format": FORMAT_VERSION,
         "algorithm": algorithm,
         "config": dataclasses.asdict(config),
-        "env": {"env_id": env.env_id, "perturbation": str(env.perturbation),
-                "num_envs": env.num_envs, "vectorization": env.vectorization},
+        "env": {
+            "env_id": env.env_id,
+            "perturbation": str(env.perturbation),
+            "num_envs": env.num_envs,
+            "vectorization": env.vectorization,
+        },
         "seed": seed,
         "obs_dim": agent.normalizer.obs_dim,
         "action_low": torch.from_numpy(agent.scaler.low.copy()),
@@ -113,12 +117,22 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
     normalizer.load_state_dict(_to_numpy(payload["normalizer"]))
     scaler = ActionScaler(low, payload["action_high"].cpu().numpy())
     env_state = payload["env"]
-    env = EnvSpec(env_state["env_id"], parse_perturbation(env_state["perturbation"]),
-                  int(env_state["num_envs"]), env_state["vectorization"])
+    env = EnvSpec(
+        env_state["env_id"],
+        parse_perturbation(env_state["perturbation"]),
+        int(env_state["num_envs"]),
+        env_state["vectorization"],
+    )
     agent = Agent(entry.make_policy(modules), normalizer, scaler, torch.device(device))
     return Checkpoint(
-        algorithm=entry.name, config=config, env=env, seed=int(payload["seed"]), agent=agent,
-        modules=modules, optimizer_states=payload["optimizers"],
-        extra_state=_to_numpy(payload["extra_state"]), env_steps=int(payload["env_steps"]),
+        algorithm=entry.name,
+        config=config,
+        env=env,
+        seed=int(payload["seed"]),
+        agent=agent,
+        modules=modules,
+        optimizer_states=payload["optimizers"],
+        extra_state=_to_numpy(payload["extra_state"]),
+        env_steps=int(payload["env_steps"]),
         episodes=int(payload["episodes"]),
     )

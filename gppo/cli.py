@@ -76,8 +76,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     check_env_id(args.env)
     entry = ALGORITHMS.get(args.algo)
     if entry is None:
-        raise UsageError(f"unknown algorithm {args.algo!r} (known: {', '.join(sorted(ALGORITHMS))})")
-    budget = Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
+        raise UsageError(
+            f"unknown algorithm {args.algo!r} (known: {', '.join(sorted(ALGORITHMS))})"
+        )
+    budget = (
+        Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
+    )
     perturbation = parse_perturbation(args.perturb)
     eval_perturbations = [parse_perturbation(p) for p in (args.eval_perturb or [args.perturb])]
     overrides = _parse_overrides(args.set or [])
@@ -88,27 +92,62 @@ def cmd_train(args: argparse.Namespace) -> int:
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
     label = f"{args.algo} {env.name} seed {args.seed}"
     out.print(f"training {label} for {budget} -> {out_dir}")
-    config, result = train(args.algo, env, args.seed, budget, overrides, ProgressPrinter(label, budget),
-                           args.device, args.threads)
+    config, result = train(
+        args.algo,
+        env,
+        args.seed,
+        budget,
+        overrides,
+        ProgressPrinter(label, budget),
+        args.device,
+        args.threads,
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out_dir / "checkpoint.pt", args.algo, config, env, args.seed, result)
-    _write_csv(out_dir / "training_episodes.csv", ["episode", "return", "length"],
-               ((i, r, n) for i, (r, n) in enumerate(zip(result.episode_returns,
-                                                         result.episode_lengths, strict=True))))
-    rows = []
+    _write_csv(
+        out_dir / "training_episodes.csv",
+        ["episode", "return", "length"],
+        (
+            (i, r, n)
+            for i, (r, n) in enumerate(
+                zip(result.episode_returns, result.episode_lengths, strict=True)
+            )
+        ),
+    )
+    rows: list[tuple[str, int, float, int]] = []
     for p in eval_perturbations:
-        ev = evaluate(result.agent, env.with_perturbation(p), args.eval_episodes,
-                      deterministic=not args.stochastic, seed=args.seed + 10_000)
-        out.print(f"evaluation on {ev.env.name}: {ev.mean:.1f} +/- {ev.std:.1f} "
-                  f"over {len(ev.returns)} episodes")
-        rows.extend((str(p), i, r, n) for i, (r, n) in enumerate(zip(ev.returns, ev.lengths, strict=True)))
+        ev = evaluate(
+            result.agent,
+            env.with_perturbation(p),
+            args.eval_episodes,
+            deterministic=not args.stochastic,
+            seed=args.seed + 10_000,
+        )
+        out.print(
+            f"evaluation on {ev.env.name}: {ev.mean:.1f} +/- {ev.std:.1f} "
+            f"over {len(ev.returns)} episodes"
+        )
+        rows.extend(
+            (str(p), i, r, n) for i, (r, n) in enumerate(zip(ev.returns, ev.lengths, strict=True))
+        )
     _write_csv(out_dir / "evaluation.csv", ["perturbation", "episode", "return", "length"], rows)
-    (out_dir / "run.json").write_text(json.dumps({
-        "algorithm": args.algo, "env": env.env_id, "perturbation": str(perturbation),
-        "num_envs": env.num_envs, "seed": args.seed, "budget": str(budget),
-        "env_steps": result.env_steps, "episodes": result.episodes,
-        "config": {k: v for k, v in vars(config).items()},
-    }, indent=2) + "\n")
+    (out_dir / "run.json").write_text(
+        json.dumps(
+            {
+                "algorithm": args.algo,
+                "env": env.env_id,
+                "perturbation": str(perturbation),
+                "num_envs": env.num_envs,
+                "seed": args.seed,
+                "budget": str(budget),
+                "env_steps": result.env_steps,
+                "episodes": result.episodes,
+                "config": {k: v for k, v in vars(config).items()},
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     out.print(f"wrote {out_dir}/checkpoint.pt, evaluation.csv, training_episodes.csv, run.json")
     return 0
 
@@ -134,8 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--steps", type=_positive_int, help="budget in env steps")
     budget.add_argument("--episodes", type=_positive_int, help="budget in training episodes")
     p.add_argument("--perturb", default="nominal", help="training dynamics, e.g. gravity=0.5")
-    p.add_argument("--eval-perturb", action="append",
-                   help="evaluate on this variant too (repeatable; default: the training one)")
+    p.add_argument(
+        "--eval-perturb",
+        action="append",
+        help="evaluate on this variant too (repeatable; default: the training one)",
+    )
     p.add_argument("--eval-episodes", type=_positive_int, default=100)
     p.add_argument("--stochastic", action="store_true", help="evaluate with sampled actions")
     p.add_argument("--num-envs", type=_positive_int, help="parallel envs (default per algorithm)")

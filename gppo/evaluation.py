@@ -52,7 +52,8 @@ def evaluate(
 
     Args:
         agent: a trained agent (from ``train`` or a checkpoint).
-        env: the env to evaluate on, e.g. ``spec.with_perturbation(parse_perturbation("gravity=moon"))``.
+        env: the env to evaluate on, for example
+            ``spec.with_perturbation(parse_perturbation("gravity=moon"))``.
         episodes: number of complete episodes.
         deterministic: act with the mean action (True) or sample from the policy (False).
         seed: seeds the env resets and the action sampling.

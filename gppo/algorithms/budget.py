@@ -20,7 +20,9 @@ class Budget:
 
     def __post_init__(self) -> None:
         if isinstance(self.amount, bool) or not isinstance(self.amount, int) or self.amount <= 0:
-            raise UsageError(f"the budget must be a positive number of {self.unit}, got {self.amount}")
+            raise UsageError(
+                f"the budget must be a positive number of {self.unit}, got {self.amount}"
+            )
         if self.unit not in ("steps", "episodes"):
             raise UsageError(f"a budget counts steps or episodes, not {self.unit!r}")
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,7 @@ from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.envs.episodes import EpisodeTracker
-from gppo.envs.make import EnvSpec, final_observations, make_vector_env
+from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
@@ -73,14 +74,18 @@ def build_modules(config: DDPGConfig, obs_dim: int, act_dim: int) -> dict[str, n
     actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
     for target in (actor_target, critic_target):
         target.requires_grad_(False)
-    return {"actor": actor, "critic": critic, "actor_target": actor_target,
-            "critic_target": critic_target}
+    return {
+        "actor": actor,
+        "critic": critic,
+        "actor_target": actor_target,
+        "critic_target": critic_target,
+    }
 
 
 @torch.no_grad()
-def polyak_update(target: list[Tensor], source: list[Tensor], rho: float) -> None:
+def polyak_update(target: Sequence[Tensor], source: Sequence[Tensor], rho: float) -> None:
     """``target <- rho * target + (1 - rho) * source``, in place, for matching tensor lists."""
-    torch._foreach_lerp_(target, source, 1.0 - rho)
+    torch._foreach_lerp_(list(target), list(source), 1.0 - rho)
 
 
 @torch.no_grad()
@@ -99,10 +104,12 @@ def update_step(
     action input and through tanh, and needs no critic weight gradients.
     """
     actor, critic = modules["actor"], modules["critic"]
+    actor_target, critic_target = modules["actor_target"], modules["critic_target"]
     assert isinstance(actor, DeterministicActor) and isinstance(critic, QNet)
+    assert isinstance(actor_target, DeterministicActor) and isinstance(critic_target, QNet)
     n, obs_dim = batch.obs.shape
-    next_actions = torch.tanh(mlp_forward(modules["actor_target"].net, batch.next_obs)[0])  # type: ignore[arg-type]
-    next_q = mlp_forward(modules["critic_target"].net, torch.cat([batch.next_obs, next_actions], -1))[0]  # type: ignore[arg-type]
+    next_actions = torch.tanh(mlp_forward(actor_target.net, batch.next_obs)[0])
+    next_q = mlp_forward(critic_target.net, torch.cat([batch.next_obs, next_actions], -1))[0]
     target = batch.rewards + config.gamma * (1.0 - batch.terminated) * next_q.squeeze(-1)
 
     q, saved = mlp_forward(critic.net, torch.cat([batch.obs, batch.actions], -1))
@@ -115,8 +122,9 @@ def update_step(
     mu = torch.tanh(pre_tanh)
     q_pi, saved = mlp_forward(critic.net, torch.cat([batch.obs, mu], -1))
     pi_loss = -q_pi.mean()
-    d_input = mlp_backward(critic.net, saved, torch.full_like(q_pi, -1.0 / n),
-                           param_grads=False, input_grad=True)
+    d_input = mlp_backward(
+        critic.net, saved, torch.full_like(q_pi, -1.0 / n), param_grads=False, input_grad=True
+    )
     assert d_input is not None
     d_pre_tanh = torch.ops.aten.tanh_backward(d_input[:, obs_dim:], mu)
     mlp_backward(actor.net, actor_saved, d_pre_tanh)
@@ -138,17 +146,18 @@ def train(
     torch.manual_seed(seed)
     envs = make_vector_env(env)
     n = envs.num_envs
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
-    act_dim = int(np.prod(envs.single_action_space.shape))
+    obs_dim, act_dim = space_dims(envs)
     modules = build_modules(config, obs_dim, act_dim)
     for module in modules.values():
         module.to(device)
     actor, critic = modules["actor"], modules["critic"]
     optimizers: dict[str, torch.optim.Optimizer] = {
-        "actor": torch.optim.Adam([flatten_parameters(actor)], lr=config.policy_lr,
-                                  fused=device.type in ("cpu", "cuda")),
-        "critic": torch.optim.Adam([flatten_parameters(critic)], lr=config.q_lr,
-                                   fused=device.type in ("cpu", "cuda")),
+        "actor": torch.optim.Adam(
+            [flatten_parameters(actor)], lr=config.policy_lr, fused=device.type in ("cpu", "cuda")
+        ),
+        "critic": torch.optim.Adam(
+            [flatten_parameters(critic)], lr=config.q_lr, fused=device.type in ("cpu", "cuda")
+        ),
     }
     pairs = [(modules["actor_target"], actor), (modules["critic_target"], critic)]
     target_params = [p for t, _ in pairs for p in t.parameters()]
@@ -193,8 +202,9 @@ def train(
             if updates_due >= config.update_every:
                 for _ in range(updates_due):
                     batch = buffer.gather(buffer.sample_indices(config.batch_size, rng), device)
-                    batch = batch._replace(obs=_norm(normalizer, batch.obs),
-                                           next_obs=_norm(normalizer, batch.next_obs))
+                    batch = batch._replace(
+                        obs=_norm(normalizer, batch.obs), next_obs=_norm(normalizer, batch.next_obs)
+                    )
                     losses.append(update_step(batch, modules, optimizers, config))
                     polyak_update(target_params, source_params, config.polyak)
                 updates_due = 0
@@ -203,19 +213,37 @@ def train(
                 ep_returns, ep_lengths, ep_steps = tracker.drain()
                 returns.extend(ep_returns)
                 lengths.extend(ep_lengths)
-                metrics = {"sps": env_steps / max(time.perf_counter() - started, 1e-9),
-                           "buffer_size": float(len(buffer))}
+                metrics = {
+                    "sps": env_steps / max(time.perf_counter() - started, 1e-9),
+                    "buffer_size": float(len(buffer)),
+                }
                 if losses:
                     metrics["loss/q"] = float(torch.stack([q for q, _ in losses]).mean())
                     metrics["loss/policy"] = float(torch.stack([p for _, p in losses]).mean())
                     losses.clear()
                 if callback is not None:
-                    callback(Progress(env_steps, tracker.count, ep_returns, ep_lengths, ep_steps,
-                                      metrics, agent))
+                    callback(
+                        Progress(
+                            env_steps,
+                            tracker.count,
+                            ep_returns,
+                            ep_lengths,
+                            ep_steps,
+                            metrics,
+                            agent,
+                        )
+                    )
     finally:
         envs.close()
-    return TrainResult(agent=agent, modules=modules, optimizers=optimizers, env_steps=env_steps,
-                       episodes=tracker.count, episode_returns=returns, episode_lengths=lengths)
+    return TrainResult(
+        agent=agent,
+        modules=modules,
+        optimizers=optimizers,
+        env_steps=env_steps,
+        episodes=tracker.count,
+        episode_returns=returns,
+        episode_lengths=lengths,
+    )
 
 
 def _norm(normalizer: ObservationNormalizer, obs: Tensor) -> Tensor:

@@ -37,7 +37,7 @@ from gppo.algorithms.ppo import ValueScale, flatten_rollout, minibatch_indices
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop, run_iterations
-from gppo.envs.make import EnvSpec, make_vector_env
+from gppo.envs.make import EnvSpec, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.dspp import CovarianceKind, NumericalError
 from gppo.models.flat import clip_grad_norm, flatten_parameters
@@ -83,8 +83,15 @@ class GPPOConfig:
     adam_eps: float = 1e-5
 
     def __post_init__(self) -> None:
-        positive = ("rollout_steps", "epochs", "minibatch_size", "lr", "num_inducing",
-                    "num_sigma_points", "jitter")
+        positive = (
+            "rollout_steps",
+            "epochs",
+            "minibatch_size",
+            "lr",
+            "num_inducing",
+            "num_sigma_points",
+            "jitter",
+        )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"gppo: {name} must be positive, got {getattr(self, name)}")
@@ -101,10 +108,15 @@ class GPPOConfig:
 def build_modules(config: GPPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
     """The GP actor-critic (call after seeding torch: initialisation is random)."""
     model = GPActorCritic(
-        obs_dim, act_dim, config.architecture,
+        obs_dim,
+        act_dim,
+        config.architecture,
         config.policy_hidden if config.policy_hidden is not None else (act_dim,),
         config.value_hidden if config.value_hidden is not None else (act_dim,),
-        config.num_inducing, config.num_sigma_points, config.covariance, config.jitter,
+        config.num_inducing,
+        config.num_sigma_points,
+        config.covariance,
+        config.jitter,
     )
     return {"model": model}
 
@@ -128,17 +140,28 @@ def gppo_loss(
     """
     factors = model.factorise()
     policy, value = model.both(factors, batch["obs"])
-    surrogate = clipped_surrogate(policy.log_prob(batch["actions"]), batch["log_probs"],
-                                  batch["advantages"], config.clip_eps)
+    surrogate = clipped_surrogate(
+        policy.log_prob(batch["actions"]), batch["log_probs"], batch["advantages"], config.clip_eps
+    )
     if config.target_kl is not None and surrogate.approx_kl.item() > 1.5 * config.target_kl:
         return None
     value_nll = -value.log_prob(batch["targets"].unsqueeze(-1)).mean()
     entropy = policy.entropy_lower_bound().mean()
     kl = model.kl_divergence()
-    loss = (surrogate.loss + config.vf_coef * value_nll - config.ent_coef * entropy
-            + config.beta * kl / num_data)
-    terms = {"loss/policy": surrogate.loss, "loss/value_nll": value_nll, "entropy": entropy,
-             "kl": kl, "approx_kl": surrogate.approx_kl, "clip_fraction": surrogate.clip_fraction}
+    loss = (
+        surrogate.loss
+        + config.vf_coef * value_nll
+        - config.ent_coef * entropy
+        + config.beta * kl / num_data
+    )
+    terms = {
+        "loss/policy": surrogate.loss,
+        "loss/value_nll": value_nll,
+        "entropy": entropy,
+        "kl": kl,
+        "approx_kl": surrogate.approx_kl,
+        "clip_fraction": surrogate.clip_fraction,
+    }
     return loss, terms
 
 
@@ -201,7 +224,7 @@ def update(
                 + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
             )
         optimizer.zero_grad(set_to_none=False)  # in place: the grads are views (models/flat.py)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch stubs
         if config.max_grad_norm is not None:
             clip_grad_norm(flat_params, config.max_grad_norm)
         optimizer.step()
@@ -227,14 +250,17 @@ def train(
     device = torch.device(device)
     torch.manual_seed(seed)
     envs = make_vector_env(env)
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
-    act_dim = int(np.prod(envs.single_action_space.shape))
+    obs_dim, act_dim = space_dims(envs)
     modules = build_modules(config, obs_dim, act_dim)
     model = modules["model"]
     assert isinstance(model, GPActorCritic)
     model.to(device)
-    optimizer = torch.optim.Adam([flatten_parameters(model)], lr=config.lr, eps=config.adam_eps,
-                                 fused=device.type in ("cpu", "cuda"))
+    optimizer = torch.optim.Adam(
+        [flatten_parameters(model)],
+        lr=config.lr,
+        eps=config.adam_eps,
+        fused=device.type in ("cpu", "cuda"),
+    )
     normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
     scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
     value_scale = ValueScale(config.normalize_values)
@@ -262,12 +288,19 @@ def train(
             frozen[:] = [model.factorise()]
         loop.collect(rollout, steps, policy_step, value_fn)
         if not np.isfinite(rollout.actions[:steps]).all():
-            raise NumericalError(f"GPPO produced non-finite actions before env step {loop.env_steps}")
+            raise NumericalError(
+                f"GPPO produced non-finite actions before env step {loop.env_steps}"
+            )
         t1 = time.perf_counter()
         data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
         # Calibration first, in the units the rollout's (pre-update) critic predicted in.
-        metrics = uncertainty_metrics(model, frozen[0], data["obs"],
-                                      value_scale.to_normalised(data["returns"]), value_scale.std)
+        metrics = uncertainty_metrics(
+            model,
+            frozen[0],
+            data["obs"],
+            value_scale.to_normalised(data["returns"]),
+            value_scale.std,
+        )
         value_scale.update(data["returns"].cpu().numpy())
         data["targets"] = value_scale.to_normalised(data["returns"])
         if config.normalize_advantages:
@@ -277,14 +310,20 @@ def train(
         metrics["time/update_s"] = time.perf_counter() - t1
         return metrics
 
-    agent = Agent(make_policy(modules), normalizer, scaler, device)  # type: ignore[arg-type]  # nn.Module.eval
+    agent = Agent(make_policy(modules), normalizer, scaler, device)
     try:
-        returns, lengths = run_iterations(loop, budget, config.rollout_steps, iteration,
-                                          callback, agent)
+        returns, lengths = run_iterations(
+            loop, budget, config.rollout_steps, iteration, callback, agent
+        )
     finally:
         envs.close()
     return TrainResult(
-        agent=agent, modules=modules, optimizers={"optimizer": optimizer},
-        env_steps=loop.env_steps, episodes=loop.tracker.count, episode_returns=returns,
-        episode_lengths=lengths, extra_state={"value_scale": value_scale.stats.state_dict()},
+        agent=agent,
+        modules=modules,
+        optimizers={"optimizer": optimizer},
+        env_steps=loop.env_steps,
+        episodes=loop.tracker.count,
+        episode_returns=returns,
+        episode_lengths=lengths,
+        extra_state={"value_scale": value_scale.stats.state_dict()},
     )

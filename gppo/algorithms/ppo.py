@@ -26,7 +26,7 @@ from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
 from gppo.algorithms.rollout import EnvLoop, run_iterations
-from gppo.envs.make import EnvSpec, make_vector_env
+from gppo.envs.make import EnvSpec, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer, RunningMeanStd
 from gppo.models.backprop import mlp_forward
 from gppo.models.flat import clip_grad_norm, flatten_parameters
@@ -80,7 +80,9 @@ class PPOConfig:
 def build_modules(config: PPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
     """The policy and value networks (call after seeding torch: initialisation is random)."""
     return {
-        "policy": GaussianPolicy(obs_dim, act_dim, config.hidden, config.activation, config.log_std_init),
+        "policy": GaussianPolicy(
+            obs_dim, act_dim, config.hidden, config.activation, config.log_std_init
+        ),
         "value": ValueNet(obs_dim, config.hidden, config.activation),
     }
 
@@ -140,8 +142,13 @@ def flatten_rollout(
     """GAE over the first ``steps`` rows, then every array flattened to ``(steps * N, ...)``."""
     sl = slice(0, steps)
     advantages, returns = gae(
-        rollout.rewards[sl], rollout.values[sl], rollout.next_values[sl],
-        rollout.terminated[sl], rollout.done[sl], gamma, lam,
+        rollout.rewards[sl],
+        rollout.values[sl],
+        rollout.next_values[sl],
+        rollout.terminated[sl],
+        rollout.done[sl],
+        gamma,
+        lam,
     )
 
     def flat(a: np.ndarray) -> Tensor:
@@ -176,11 +183,18 @@ def update(
     sums = {"loss/policy": 0.0, "loss/value": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
     n_batches, epochs_done = 0, 0
     for epoch, idx in minibatch_indices(len(targets), config.minibatch_size, config.epochs, rng):
-        mb = Minibatch(data["obs"][idx], data["actions"][idx], data["log_probs"][idx],
-                       advantages[idx], targets[idx], data["values"][idx])
+        mb = Minibatch(
+            data["obs"][idx],
+            data["actions"][idx],
+            data["log_probs"][idx],
+            advantages[idx],
+            targets[idx],
+            data["values"][idx],
+        )
         # Loss and exact gradients by hand (losses.py): autograd's per-op cost dominates here.
-        terms = ppo_terms_and_grads(policy, value, mb, config.clip_eps, config.vf_coef,
-                                    config.ent_coef, config.target_kl)
+        terms = ppo_terms_and_grads(
+            policy, value, mb, config.clip_eps, config.vf_coef, config.ent_coef, config.target_kl
+        )
         if terms is None:
             break  # early stop: the policy has moved far enough from the one that collected
         if config.max_grad_norm is not None:
@@ -215,8 +229,7 @@ def train(
     device = torch.device(device)
     torch.manual_seed(seed)
     envs = make_vector_env(env)
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
-    act_dim = int(np.prod(envs.single_action_space.shape))
+    obs_dim, act_dim = space_dims(envs)
     modules = build_modules(config, obs_dim, act_dim)
     policy, value = modules["policy"], modules["value"]
     assert isinstance(policy, GaussianPolicy) and isinstance(value, ValueNet)
@@ -224,8 +237,10 @@ def train(
         module.to(device)
     # One flat tensor per network, so Adam and clipping run once per network, not per weight.
     optimizer = torch.optim.Adam(
-        [{"params": [flatten_parameters(policy)], "lr": config.policy_lr},
-         {"params": [flatten_parameters(value)], "lr": config.value_lr}],
+        [
+            {"params": [flatten_parameters(policy)], "lr": config.policy_lr},
+            {"params": [flatten_parameters(value)], "lr": config.value_lr},
+        ],
         eps=config.adam_eps,
         fused=device.type in ("cpu", "cuda"),
     )
@@ -270,8 +285,9 @@ def train(
 
     agent = Agent(policy, normalizer, scaler, device)
     try:
-        returns, lengths = run_iterations(loop, budget, config.rollout_steps, iteration,
-                                          callback, agent)
+        returns, lengths = run_iterations(
+            loop, budget, config.rollout_steps, iteration, callback, agent
+        )
     finally:
         envs.close()
     return TrainResult(

@@ -120,10 +120,12 @@ def _module(name: str) -> Callable[[dict[str, nn.Module]], Policy]:
 
 ALGORITHMS: dict[str, AlgorithmEntry] = {
     "ppo": AlgorithmEntry("ppo", ppo.PPOConfig, ppo.train, ppo.build_modules, _module("policy"), 8),
-    "ddpg": AlgorithmEntry("ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules,
-                           _module("actor"), 1),
-    "gppo": AlgorithmEntry("gppo", gppo.GPPOConfig, gppo.train, gppo.build_modules,
-                           gppo.make_policy, 8),
+    "ddpg": AlgorithmEntry(
+        "ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules, _module("actor"), 1
+    ),
+    "gppo": AlgorithmEntry(
+        "gppo", gppo.GPPOConfig, gppo.train, gppo.build_modules, gppo.make_policy, 8
+    ),
 }
 
 

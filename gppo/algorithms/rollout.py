@@ -136,6 +136,15 @@ def run_iterations(
         returns.extend(ep_returns)
         lengths.extend(ep_lengths)
         if callback is not None:
-            callback(Progress(loop.env_steps, loop.tracker.count, ep_returns, ep_lengths,
-                              ep_steps, metrics, agent))
+            callback(
+                Progress(
+                    loop.env_steps,
+                    loop.tracker.count,
+                    ep_returns,
+                    ep_lengths,
+                    ep_steps,
+                    metrics,
+                    agent,
+                )
+            )
     return returns, lengths

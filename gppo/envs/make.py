@@ -74,13 +74,13 @@ def make_env(env_id: str, perturbation: Perturbation = NOMINAL) -> gym.Env[Any, 
     time on every step.
     """
     check_env_id(env_id)
-    env = gym.make(
-        env_id, disable_env_checker=True, **constructor_kwargs(env_id, perturbation)
-    )
+    env = gym.make(env_id, disable_env_checker=True, **constructor_kwargs(env_id, perturbation))
     if not isinstance(env.action_space, gym.spaces.Box):
         env.close()
-        raise UsageError(f"{env_id} has a {type(env.action_space).__name__} action space; "
-                         "the algorithms here need continuous (Box) actions")
+        raise UsageError(
+            f"{env_id} has a {type(env.action_space).__name__} action space; "
+            "the algorithms here need continuous (Box) actions"
+        )
     try:
         apply_perturbation(env, env_id, perturbation)
     except UsageError:
@@ -109,9 +109,7 @@ def make_vector_env(spec: EnvSpec) -> VectorEnv[Any, Any, Any]:
     return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
-def final_observations(
-    next_obs: np.ndarray, done: np.ndarray, info: dict[str, Any]
-) -> np.ndarray:
+def final_observations(next_obs: np.ndarray, done: np.ndarray, info: dict[str, Any]) -> np.ndarray:
     """The true next observation of every sub-env after one vector step.
 
     Args:
@@ -129,3 +127,12 @@ def final_observations(
     for i in np.flatnonzero(done):
         out[i] = final[i]
     return out
+
+
+def space_dims(envs: VectorEnv[Any, Any, Any]) -> tuple[int, int]:
+    """``(obs_dim, act_dim)`` of a vector env's single (flat Box) spaces."""
+    obs_shape = envs.single_observation_space.shape
+    act_shape = envs.single_action_space.shape
+    if obs_shape is None or act_shape is None:
+        raise UsageError("observation and action spaces must be Boxes with a shape")
+    return int(np.prod(obs_shape)), int(np.prod(act_shape))

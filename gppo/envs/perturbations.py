@@ -166,7 +166,8 @@ def _parse_gravity(value: str, where: str) -> Gravity:
     if value and (value[0].isalpha()) and value not in NAMED_GRAVITY:
         names = ", ".join(sorted(NAMED_GRAVITY))
         raise UsageError(
-            f"perturbation {where!r}: unknown gravity {value!r} (a scale, [gx,gy,gz] or one of {names})"
+            f"perturbation {where!r}: unknown gravity {value!r} "
+            f"(a scale, [gx,gy,gz] or one of {names})"
         )
     return Gravity(scale=_positive_scale(value, where))
 

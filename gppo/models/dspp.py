@@ -107,7 +107,12 @@ class SigmaPointLayer(nn.Module):
     ) -> None:
         super().__init__()
         self.in_dim, self.out_dim, self.num_inducing = in_dim, out_dim, num_inducing
-        self.mean_kind, self.covariance_kind, self.first, self.jitter = mean, covariance, first, jitter
+        self.mean_kind, self.covariance_kind, self.first, self.jitter = (
+            mean,
+            covariance,
+            first,
+            jitter,
+        )
         D, M, d = out_dim, num_inducing, in_dim
         self.inducing_points = nn.Parameter(torch.randn(D, M, d))
         # GPyTorch's defaults: raw 0 under softplus, i.e. length-scale and output scale log 2.
@@ -165,7 +170,7 @@ class SigmaPointLayer(nn.Module):
         z = self.inducing_points * inv_ls
         z_sqnorm = z.square().sum(-1)
         scale = self.outputscale.view(-1, 1, 1)
-        sq = (z_sqnorm.unsqueeze(-1) + z_sqnorm.unsqueeze(-2) - 2.0 * z @ z.transpose(-1, -2))
+        sq = z_sqnorm.unsqueeze(-1) + z_sqnorm.unsqueeze(-2) - 2.0 * z @ z.transpose(-1, -2)
         k_zz = scale * torch.exp(-0.5 * sq.clamp_min(0.0))
         eye = torch.eye(self.num_inducing, dtype=k_zz.dtype, device=k_zz.device)
         jitter = self.jitter
@@ -173,8 +178,11 @@ class SigmaPointLayer(nn.Module):
             chol, info = torch.linalg.cholesky_ex(k_zz + jitter * eye)
             if not bool(info.any()):
                 break
-            log.warning("K_zz not positive definite with jitter %.1e; retrying with %.1e",
-                        jitter, 10 * jitter)
+            log.warning(
+                "K_zz not positive definite with jitter %.1e; retrying with %.1e",
+                jitter,
+                10 * jitter,
+            )
             jitter *= 10.0
         else:
             raise NumericalError(
@@ -189,8 +197,9 @@ class SigmaPointLayer(nn.Module):
         else:
             var_weights, chol_s = None, self.chol_variational_covar.tril()
         log_k_bias = (self.outputscale.log().view(-1, 1) - 0.5 * z_sqnorm).unsqueeze(-2)
-        return LayerFactors(z, log_k_bias, inv_ls, scale, l_inv_t, alpha, var_weights, chol_s,
-                            jitter)
+        return LayerFactors(
+            z, log_k_bias, inv_ls, scale, l_inv_t, alpha, var_weights, chol_s, jitter
+        )
 
     def prior_mean(self, x: Tensor) -> Tensor:
         """``mu(x)``: ``(B, d) -> (D, B)``."""
@@ -205,12 +214,19 @@ class SigmaPointLayer(nn.Module):
         # the (D, B, M) log-kernel, the largest tensor of the forward pass.
         ones = torch.ones_like(xs[..., :1])
         x_aug = torch.cat([xs, -0.5 * xs.square().sum(-1, keepdim=True), ones], dim=-1)
-        z_aug = torch.cat([factors.z_scaled, torch.ones_like(factors.z_scaled[..., :1]),
-                           factors.log_k_bias.transpose(-1, -2)], dim=-1).transpose(-1, -2)
+        z_aug = torch.cat(
+            [
+                factors.z_scaled,
+                torch.ones_like(factors.z_scaled[..., :1]),
+                factors.log_k_bias.transpose(-1, -2),
+            ],
+            dim=-1,
+        ).transpose(-1, -2)
         prior_var = factors.outputscale.view(-1, 1) + factors.jitter
         if factors.var_weights is not None:
-            mean_update, var_update = KernelMarginals.apply(
-                x_aug, z_aug, factors.l_inv_t, factors.alpha, factors.var_weights)
+            mean_update, var_update = KernelMarginals.apply(  # type: ignore[no-untyped-call]  # torch stubs
+                x_aug, z_aug, factors.l_inv_t, factors.alpha, factors.var_weights
+            )
             return self.prior_mean(x) + mean_update, prior_var + var_update
         assert factors.chol_s is not None
         k_xz = torch.exp(x_aug @ z_aug)  # (D, B, M)
@@ -248,7 +264,7 @@ class KernelMarginals(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(  # type: ignore[override]  # autograd.Function's signature is untyped
+    def forward(
         ctx: Any, x_aug: Tensor, z_aug: Tensor, l_inv_t: Tensor, alpha: Tensor, c: Tensor
     ) -> tuple[Tensor, Tensor]:
         k = torch.bmm(x_aug, z_aug).exp_()
@@ -259,7 +275,7 @@ class KernelMarginals(torch.autograd.Function):
         return mean, var
 
     @staticmethod
-    def backward(  # type: ignore[override]
+    def backward(
         ctx: Any, d_mean: Tensor, d_var: Tensor
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         x_aug, z_aug, l_inv_t, alpha, c, k, a_t = ctx.saved_tensors

@@ -46,7 +46,9 @@ def clip_grad_norm(flat_params: list[nn.Parameter], max_norm: float) -> torch.Te
     1e-6))``. Returns the norm before clipping (a scalar tensor).
     """
     grads = [p.grad for p in flat_params if p.grad is not None]
-    norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+    norm: torch.Tensor = torch.linalg.vector_norm(
+        torch.stack([torch.linalg.vector_norm(g) for g in grads])
+    )
     coef = (max_norm / (norm + 1e-6)).clamp(max=1.0)
     for g in grads:
         g.mul_(coef)

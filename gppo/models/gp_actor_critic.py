@@ -55,7 +55,8 @@ class Mixture:
     def log_prob(self, y: Tensor) -> Tensor:
         """Exact log-density of ``y: (n, k)`` (logsumexp over components): ``(n,)``."""
         comp = -0.5 * ((y - self.mean).square() / self.var + self.var.log() + _LOG_2PI).sum(-1)
-        return torch.logsumexp(self.log_weights.unsqueeze(-1) + comp, dim=0)
+        out: Tensor = torch.logsumexp(self.log_weights.unsqueeze(-1) + comp, dim=0)
+        return out
 
     def moments(self) -> tuple[Tensor, Tensor]:
         """Mixture mean and variance ``(n, k)`` each (seed, section 4)."""
@@ -93,7 +94,8 @@ class Mixture:
     def cdf(self, y: Tensor) -> Tensor:
         """Mixture CDF of scalar outputs ``y: (n,)`` (``k = 1``): ``(n,)``."""
         z = (y.unsqueeze(0) - self.mean[..., 0]) / self.var[..., 0].sqrt()
-        return (self.log_weights.exp().unsqueeze(-1) * torch.special.ndtr(z)).sum(0)
+        cdf: Tensor = (self.log_weights.exp().unsqueeze(-1) * torch.special.ndtr(z)).sum(0)
+        return cdf
 
 
 @dataclass
@@ -105,15 +107,29 @@ class Factors:
     trunk: list[LayerFactors]
 
 
-def _network(widths: Sequence[int], m: int, q: int, cov: CovarianceKind, jitter: float,
-             reads_inputs: bool = True, output: bool = True) -> SigmaPointNetwork:
+def _network(
+    widths: Sequence[int],
+    m: int,
+    q: int,
+    cov: CovarianceKind,
+    jitter: float,
+    reads_inputs: bool = True,
+    output: bool = True,
+) -> SigmaPointNetwork:
     """Layers ``widths[0] -> ... -> widths[-1]``: linear means, except a constant mean on the
     last layer of an ``output`` network."""
     n = len(widths) - 1
     layers = [
-        SigmaPointLayer(widths[i], widths[i + 1], m, q,
-                        mean="constant" if output and i == n - 1 else "linear", covariance=cov,
-                        first=reads_inputs and i == 0, jitter=jitter)
+        SigmaPointLayer(
+            widths[i],
+            widths[i + 1],
+            m,
+            q,
+            mean="constant" if output and i == n - 1 else "linear",
+            covariance=cov,
+            first=reads_inputs and i == 0,
+            jitter=jitter,
+        )
         for i in range(n)
     ]
     return SigmaPointNetwork(layers, reads_inputs)
@@ -177,14 +193,18 @@ class GPActorCritic(nn.Module):
         """Factorise every layer once (under ``no_grad`` for a frozen rollout cache)."""
         if self.architecture == "separate":
             return Factors(self.policy_net.factorise(), self.value_net.factorise(), [])
-        return Factors(self.policy_head.factorise(), self.value_head.factorise(),
-                       self.trunk.factorise())
+        return Factors(
+            self.policy_head.factorise(), self.value_head.factorise(), self.trunk.factorise()
+        )
 
     def kl_divergence(self) -> Tensor:
         """Sum of every layer's KL, each counted once (the authors' code counted the trunk's
         twice, DESIGN.md)."""
-        nets = ([self.policy_net, self.value_net] if self.architecture == "separate"
-                else [self.trunk, self.policy_head, self.value_head])
+        nets = (
+            [self.policy_net, self.value_net]
+            if self.architecture == "separate"
+            else [self.trunk, self.policy_head, self.value_head]
+        )
         return torch.stack([net.kl_divergence() for net in nets]).sum()
 
     def _trunk(self, f: Factors, obs: Tensor) -> tuple[Tensor, Tensor]:
@@ -223,8 +243,10 @@ class GPActorCritic(nn.Module):
         log_w = log_mixture_weights(self.raw_weights)
         p_mean, p_var = self.policy_head.forward_from(f.policy, h_mean, h_var, 0)
         v_mean, v_var = self.value_head.forward_from(f.value, h_mean, h_var, 0)
-        return (Mixture(log_w, p_mean, p_var + self.policy_noise),
-                Mixture(log_w, v_mean, v_var + self.value_noise))
+        return (
+            Mixture(log_w, p_mean, p_var + self.policy_noise),
+            Mixture(log_w, v_mean, v_var + self.value_noise),
+        )
 
 
 class GPPolicy(nn.Module):

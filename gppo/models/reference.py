@@ -38,17 +38,28 @@ class ReferenceLayer(DSPPLayer):  # type: ignore[misc]  # gpytorch ships no type
         d, D, M = ours.in_dim, ours.out_dim, ours.num_inducing
         batch = torch.Size([]) if squeeze else torch.Size([D])
         shape = (M, d) if squeeze else (D, M, d)
-        dist_cls = (MeanFieldVariationalDistribution if ours.covariance_kind == "mean_field"
-                    else CholeskyVariationalDistribution)
+        dist_cls = (
+            MeanFieldVariationalDistribution
+            if ours.covariance_kind == "mean_field"
+            else CholeskyVariationalDistribution
+        )
         dtype = ours.inducing_points.dtype
-        strategy = VariationalStrategy(self, torch.zeros(shape, dtype=dtype),
-                                       dist_cls(M, batch_shape=batch),
-                                       learn_inducing_locations=True, jitter_val=ours.jitter)
+        strategy = VariationalStrategy(
+            self,
+            torch.zeros(shape, dtype=dtype),
+            dist_cls(M, batch_shape=batch),
+            learn_inducing_locations=True,
+            jitter_val=ours.jitter,
+        )
         super().__init__(strategy, d, None if squeeze else D, num_quad_sites=num_sigma_points)
-        self.mean_module = (LinearMean(d, batch_shape=batch) if ours.mean_kind == "linear"
-                            else ConstantMean(batch_shape=batch))
-        self.covar_module = ScaleKernel(RBFKernel(ard_num_dims=d, batch_shape=batch),
-                                        batch_shape=batch)
+        self.mean_module = (
+            LinearMean(d, batch_shape=batch)
+            if ours.mean_kind == "linear"
+            else ConstantMean(batch_shape=batch)
+        )
+        self.covar_module = ScaleKernel(
+            RBFKernel(ard_num_dims=d, batch_shape=batch), batch_shape=batch
+        )
         self.to(dtype)
         # Our parameters are copied in below; GPyTorch must not re-initialise q(u) on first use.
         self.variational_strategy.variational_params_initialized.fill_(1)
@@ -113,14 +124,16 @@ class ReferenceActorCritic(nn.Module):
         self.policy = ReferenceNetwork(model.policy_net, model.raw_policy_weights, False)
         self.value = ReferenceNetwork(model.value_net, model.raw_value_weights, True)
         self.policy_likelihood = gpytorch.likelihoods.MultitaskGaussianLikelihood(
-            num_tasks=model.act_dim, rank=0, has_global_noise=False).to(dtype)
+            num_tasks=model.act_dim, rank=0, has_global_noise=False
+        ).to(dtype)
         self.value_likelihood = gpytorch.likelihoods.GaussianLikelihood().to(dtype)
         with torch.no_grad():
             self.policy_likelihood.raw_task_noises.copy_(model.raw_policy_noise)
             self.value_likelihood.noise_covar.raw_noise.copy_(model.raw_value_noise)
 
-    def loss(self, obs: Tensor, actions: Tensor, targets: Tensor, num_data: int,
-             beta: float) -> Tensor:
+    def loss(
+        self, obs: Tensor, actions: Tensor, targets: Tensor, num_data: int, beta: float
+    ) -> Tensor:
         """Sum of the two DeepPredictiveLogLikelihoods (policy on ``actions (n, A)``, value on
         ``targets (n,)``): mean mixture log-likelihoods minus ``beta * KL / num_data``."""
         mll = gpytorch.mlls.DeepPredictiveLogLikelihood
