@@ -20,6 +20,7 @@ from gppo.checkpoint import save_checkpoint
 from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
 from gppo.errors import UsageError
 from gppo.evaluation import evaluate
+from gppo.models.dspp import NumericalError
 
 # No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
 out = Console(highlight=False, markup=False, soft_wrap=True)
@@ -197,6 +198,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as error:
         err.print(f"gppo-study: error: {error}")
         return 2
+    except NumericalError as error:
+        err.print(f"gppo-study: training failed: {error}")
+        return 1
     except KeyboardInterrupt:
         err.print("gppo-study: interrupted")
         return 130

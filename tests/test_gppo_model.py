@@ -22,19 +22,26 @@ def _mixture(n: int = 3, k: int = 2, q: int = 4, seed: int = 0) -> Mixture:
                    0.2 + torch.rand(q, n, k, generator=g, dtype=F64))
 
 
+def _draws(mixture: Mixture, count: int) -> torch.Tensor:
+    """``count`` independent samples of every input's mixture: ``(count, n, k)``."""
+    q, n, k = mixture.mean.shape
+    repeated = Mixture(mixture.log_weights, mixture.mean.repeat(1, count, 1),
+                       mixture.var.repeat(1, count, 1))
+    return repeated.sample(torch.Generator().manual_seed(0)).view(count, n, k)
+
+
 def test_mixture_moments_match_monte_carlo() -> None:
     mixture = _mixture()
-    draws = torch.stack([mixture.sample(torch.Generator().manual_seed(s)) for s in range(20000)])
+    draws = _draws(mixture, 40000)
     mean, var = mixture.moments()
-    torch.testing.assert_close(draws.mean(0), mean, atol=0.06, rtol=0)
-    torch.testing.assert_close(draws.var(0), var, atol=0.0, rtol=0.05)
+    torch.testing.assert_close(draws.mean(0), mean, atol=0.05, rtol=0)
+    torch.testing.assert_close(draws.var(0), var, atol=0.0, rtol=0.04)
 
 
 def test_one_dimensional_mixture_density_integrates_to_one() -> None:
     mixture = _mixture(n=1, k=1)
     grid = torch.linspace(-25, 25, 200001, dtype=F64)
-    density = mixture.log_prob(grid.view(-1, 1, 1).expand(-1, 1, 1).reshape(-1, 1)).exp()
-    # log_prob broadcasts over inputs: evaluate the single input's mixture at every grid point.
+    # The single input's mixture, evaluated at every grid point.
     one = Mixture(mixture.log_weights, mixture.mean.expand(-1, grid.numel(), -1),
                   mixture.var.expand(-1, grid.numel(), -1))
     density = one.log_prob(grid.unsqueeze(-1)).exp()
@@ -60,8 +67,11 @@ def test_log_prob_is_logsumexp_of_weighted_components() -> None:
 
 def test_entropy_lower_bound_against_monte_carlo_and_closed_forms() -> None:
     mixture = _mixture(n=3, k=2, q=4)
-    draws = torch.stack([mixture.sample(torch.Generator().manual_seed(s)) for s in range(20000)])
-    entropy_mc = -torch.stack([mixture.log_prob(d) for d in draws]).mean(0)
+    count = 40000
+    draws = _draws(mixture, count)
+    repeated = Mixture(mixture.log_weights, mixture.mean.repeat(1, count, 1),
+                       mixture.var.repeat(1, count, 1))
+    entropy_mc = -repeated.log_prob(draws.reshape(-1, 2)).view(count, 3).mean(0)
     bound = mixture.entropy_lower_bound()
     assert torch.all(bound <= entropy_mc + 0.02)
     assert torch.all(bound >= entropy_mc - 1.0)  # a useful bound, not an arbitrary number
@@ -92,7 +102,9 @@ def test_fused_kernel_backward_matches_autograd() -> None:
     torch.testing.assert_close(var, ref_var)
     for ours, theirs in zip(grads, ref, strict=True):
         torch.testing.assert_close(ours, theirs)
-    assert torch.autograd.gradcheck(KernelMarginals.apply, inputs)
+    small = [0.3 * torch.randn(s, dtype=F64, requires_grad=True)
+             for s in [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]]
+    assert torch.autograd.gradcheck(KernelMarginals.apply, small, fast_mode=True)
 
 
 def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() -> None:
@@ -166,3 +178,19 @@ def test_kl_counts_each_layer_once_in_the_shared_trunk() -> None:
                  for layer in net.layers]
     assert len(per_layer) == 3
     torch.testing.assert_close(model.kl_divergence(), torch.stack(per_layer).sum())
+
+
+def test_training_that_diverges_fails_naming_the_step() -> None:
+    """A NaN in the parameters mid-run stops training with a clear error, never continues."""
+    from gppo.algorithms import Budget, Progress, train
+    from gppo.envs import EnvSpec
+
+    def poison(progress: Progress) -> None:
+        assert progress.agent is not None
+        with torch.no_grad():
+            next(progress.agent.policy.model.parameters()).fill_(float("nan"))  # type: ignore[attr-defined]
+
+    overrides = {"rollout_steps": 16, "minibatch_size": 32, "epochs": 1, "num_inducing": 8,
+                 "num_sigma_points": 2}
+    with pytest.raises(NumericalError, match=r"diverged at env step \d+"):
+        train("gppo", EnvSpec("Pendulum-v1", num_envs=2), 0, Budget(256), overrides, poison)

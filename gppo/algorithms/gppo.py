@@ -198,6 +198,13 @@ def uncertainty_metrics(
     }
 
 
+def check_finite(model: nn.Module) -> None:
+    """Raise :class:`NumericalError` naming the first parameter that holds a NaN or inf."""
+    for name, param in model.named_parameters():
+        if not bool(torch.isfinite(param).all()):
+            raise NumericalError(f"parameter {name} is not finite")
+
+
 def update(
     config: GPPOConfig,
     model: GPActorCritic,
@@ -228,6 +235,8 @@ def update(
         if config.max_grad_norm is not None:
             clip_grad_norm(flat_params, config.max_grad_norm)
         optimizer.step()
+        if not bool(torch.isfinite(flat_params[0]).all()):
+            check_finite(model)  # names the parameter
         for k, v in terms.items():
             sums[k] = sums.get(k, 0.0) + v.item()
         n_batches += 1
@@ -283,7 +292,14 @@ def train(
         return actions, policy.log_prob(actions), value_of(value)
 
     def iteration(steps: int) -> dict[str, float]:
+        try:
+            return _iteration(steps)
+        except NumericalError as err:
+            raise NumericalError(f"GPPO diverged at env step {loop.env_steps}: {err}") from err
+
+    def _iteration(steps: int) -> dict[str, float]:
         t0 = time.perf_counter()
+        check_finite(model)
         with torch.no_grad():
             frozen[:] = [model.factorise()]
         loop.collect(rollout, steps, policy_step, value_fn)
