@@ -10,7 +10,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 from rich.console import Console
@@ -163,9 +163,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (``gppo-study: error: ...``) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        err.print(f"gppo-study: error: {message} (see {self.prog} --help)")
+        sys.exit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="gppo-study", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = Parser(prog="gppo-study", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     p = sub.add_parser("train", help="train one run and evaluate it")
     p.add_argument("--algo", required=True, help=f"one of {', '.join(sorted(ALGORITHMS))}")
     p.add_argument("--env", required=True, help="Gymnasium id, e.g. Walker2d-v5")
@@ -192,7 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gppo-study`` console script; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit_:  # usage errors and --help: return the code, do not raise
+        return int(exit_.code or 0)
     try:
         return int(args.func(args))
     except UsageError as error:

@@ -89,16 +89,25 @@ def test_ppo_terms_and_grads_match_autograd(ent_coef: float) -> None:
     n = 64
     obs, actions = torch.randn(n, 5, dtype=F64), torch.randn(n, 3, dtype=F64)
     with torch.no_grad():
-        old = gaussian_log_prob(actions, policy(obs), policy.log_std) + 0.3 * torch.randn(n, dtype=F64)
-    batch = Minibatch(obs, actions, old, torch.randn(n, dtype=F64), torch.randn(n, dtype=F64),
-                      torch.zeros(n, dtype=F64))
+        old = gaussian_log_prob(actions, policy(obs), policy.log_std) + 0.3 * torch.randn(
+            n, dtype=F64
+        )
+    batch = Minibatch(
+        obs,
+        actions,
+        old,
+        torch.randn(n, dtype=F64),
+        torch.randn(n, dtype=F64),
+        torch.zeros(n, dtype=F64),
+    )
     terms = ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, ent_coef, None)
     assert terms is not None
     ours = flat_pi.grad.clone(), flat_v.grad.clone()  # type: ignore[union-attr]
     flat_pi.grad.zero_()  # type: ignore[union-attr]
     flat_v.grad.zero_()  # type: ignore[union-attr]
-    surrogate = clipped_surrogate(gaussian_log_prob(actions, policy(obs), policy.log_std), old,
-                                  batch.advantages, 0.2)
+    surrogate = clipped_surrogate(
+        gaussian_log_prob(actions, policy(obs), policy.log_std), old, batch.advantages, 0.2
+    )
     assert 0.2 < surrogate.clip_fraction.item() < 0.9  # the test exercises both branches
     value_loss = 0.5 * (value(obs) - batch.returns).pow(2).mean()
     loss = surrogate.loss + 0.5 * value_loss - ent_coef * gaussian_entropy(policy.log_std)
@@ -118,8 +127,14 @@ def test_ppo_terms_stop_early_on_kl_before_touching_grads() -> None:
     flatten_parameters(value)
     flat_pi.grad.fill_(1.0)  # type: ignore[union-attr]
     n = 16
-    batch = Minibatch(torch.randn(n, 3), torch.randn(n, 2), torch.full((n,), -50.0),
-                      torch.randn(n), torch.randn(n), torch.zeros(n))
+    batch = Minibatch(
+        torch.randn(n, 3),
+        torch.randn(n, 2),
+        torch.full((n,), -50.0),
+        torch.randn(n),
+        torch.randn(n),
+        torch.zeros(n),
+    )
     assert ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, 0.0, 0.01) is None
     assert torch.all(flat_pi.grad == 1.0)  # type: ignore[union-attr]
 
@@ -129,14 +144,22 @@ def test_ddpg_update_step_matches_autograd() -> None:
     config = DDPGConfig(hidden=(16, 16))
     ours = {k: m.to(F64) for k, m in build_modules(config, 5, 2).items()}
     ref = copy.deepcopy(ours)
-    opt = {"actor": torch.optim.Adam([flatten_parameters(ours["actor"])], lr=1e-3),
-           "critic": torch.optim.Adam([flatten_parameters(ours["critic"])], lr=1e-3)}
-    ref_opt = {"actor": torch.optim.Adam(ref["actor"].parameters(), lr=1e-3),
-               "critic": torch.optim.Adam(ref["critic"].parameters(), lr=1e-3)}
+    opt = {
+        "actor": torch.optim.Adam([flatten_parameters(ours["actor"])], lr=1e-3),
+        "critic": torch.optim.Adam([flatten_parameters(ours["critic"])], lr=1e-3),
+    }
+    ref_opt = {
+        "actor": torch.optim.Adam(ref["actor"].parameters(), lr=1e-3),
+        "critic": torch.optim.Adam(ref["critic"].parameters(), lr=1e-3),
+    }
     n = 32
-    batch = ReplayTransitions(torch.randn(n, 5, dtype=F64), torch.rand(n, 2, dtype=F64) * 2 - 1,
-                              torch.randn(n, dtype=F64), torch.randn(n, 5, dtype=F64),
-                              (torch.rand(n) < 0.2).to(F64))
+    batch = ReplayTransitions(
+        torch.randn(n, 5, dtype=F64),
+        torch.rand(n, 2, dtype=F64) * 2 - 1,
+        torch.randn(n, dtype=F64),
+        torch.randn(n, 5, dtype=F64),
+        (torch.rand(n) < 0.2).to(F64),
+    )
     for _ in range(3):
         q_loss, pi_loss = update_step(batch, ours, opt, config)
         with torch.no_grad():

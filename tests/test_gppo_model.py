@@ -18,15 +18,19 @@ F64 = torch.float64
 def _mixture(n: int = 3, k: int = 2, q: int = 4, seed: int = 0) -> Mixture:
     g = torch.Generator().manual_seed(seed)
     raw = torch.randn(q, generator=g, dtype=F64)
-    return Mixture(raw - raw.logsumexp(0), 2 * torch.randn(q, n, k, generator=g, dtype=F64),
-                   0.2 + torch.rand(q, n, k, generator=g, dtype=F64))
+    return Mixture(
+        raw - raw.logsumexp(0),
+        2 * torch.randn(q, n, k, generator=g, dtype=F64),
+        0.2 + torch.rand(q, n, k, generator=g, dtype=F64),
+    )
 
 
 def _draws(mixture: Mixture, count: int) -> torch.Tensor:
     """``count`` independent samples of every input's mixture: ``(count, n, k)``."""
-    q, n, k = mixture.mean.shape
-    repeated = Mixture(mixture.log_weights, mixture.mean.repeat(1, count, 1),
-                       mixture.var.repeat(1, count, 1))
+    _, n, k = mixture.mean.shape
+    repeated = Mixture(
+        mixture.log_weights, mixture.mean.repeat(1, count, 1), mixture.var.repeat(1, count, 1)
+    )
     return repeated.sample(torch.Generator().manual_seed(0)).view(count, n, k)
 
 
@@ -42,8 +46,11 @@ def test_one_dimensional_mixture_density_integrates_to_one() -> None:
     mixture = _mixture(n=1, k=1)
     grid = torch.linspace(-25, 25, 200001, dtype=F64)
     # The single input's mixture, evaluated at every grid point.
-    one = Mixture(mixture.log_weights, mixture.mean.expand(-1, grid.numel(), -1),
-                  mixture.var.expand(-1, grid.numel(), -1))
+    one = Mixture(
+        mixture.log_weights,
+        mixture.mean.expand(-1, grid.numel(), -1),
+        mixture.var.expand(-1, grid.numel(), -1),
+    )
     density = one.log_prob(grid.unsqueeze(-1)).exp()
     integral = torch.trapezoid(density, grid)
     assert abs(integral.item() - 1.0) < 1e-6
@@ -69,8 +76,9 @@ def test_entropy_lower_bound_against_monte_carlo_and_closed_forms() -> None:
     mixture = _mixture(n=3, k=2, q=4)
     count = 40000
     draws = _draws(mixture, count)
-    repeated = Mixture(mixture.log_weights, mixture.mean.repeat(1, count, 1),
-                       mixture.var.repeat(1, count, 1))
+    repeated = Mixture(
+        mixture.log_weights, mixture.mean.repeat(1, count, 1), mixture.var.repeat(1, count, 1)
+    )
     entropy_mc = -repeated.log_prob(draws.reshape(-1, 2)).view(count, 3).mean(0)
     bound = mixture.entropy_lower_bound()
     assert torch.all(bound <= entropy_mc + 0.02)
@@ -102,8 +110,10 @@ def test_fused_kernel_backward_matches_autograd() -> None:
     torch.testing.assert_close(var, ref_var)
     for ours, theirs in zip(grads, ref, strict=True):
         torch.testing.assert_close(ours, theirs)
-    small = [0.3 * torch.randn(s, dtype=F64, requires_grad=True)
-             for s in [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]]
+    small = [
+        0.3 * torch.randn(s, dtype=F64, requires_grad=True)
+        for s in [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]
+    ]
     assert torch.autograd.gradcheck(KernelMarginals.apply, small, fast_mode=True)
 
 
@@ -123,8 +133,17 @@ def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() 
 def test_objective_on_two_samples_against_a_hand_computation() -> None:
     """L = surrogate + c1 * value NLL - c2 * H + beta * KL / N, term by term with floats."""
     torch.manual_seed(3)
-    config = GPPOConfig(num_inducing=4, num_sigma_points=2, policy_hidden=(2,), value_hidden=(2,),
-                        clip_eps=0.2, vf_coef=0.7, ent_coef=0.3, beta=0.5, target_kl=None)
+    config = GPPOConfig(
+        num_inducing=4,
+        num_sigma_points=2,
+        policy_hidden=(2,),
+        value_hidden=(2,),
+        clip_eps=0.2,
+        vf_coef=0.7,
+        ent_coef=0.3,
+        beta=0.5,
+        target_kl=None,
+    )
     model = build_modules(config, 3, 1)["model"]
     assert isinstance(model, GPActorCritic)
     model = model.to(F64)
@@ -133,8 +152,13 @@ def test_objective_on_two_samples_against_a_hand_computation() -> None:
     old_log_probs = torch.tensor([-1.0, -1.6], dtype=F64)
     advantages = torch.tensor([1.5, -0.8], dtype=F64)
     targets = torch.tensor([0.3, -0.2], dtype=F64)
-    batch = {"obs": obs, "actions": actions, "log_probs": old_log_probs,
-             "advantages": advantages, "targets": targets}
+    batch = {
+        "obs": obs,
+        "actions": actions,
+        "log_probs": old_log_probs,
+        "advantages": advantages,
+        "targets": targets,
+    }
     out = gppo_loss(config, model, batch, num_data=10)
     assert out is not None
     loss, terms = out
@@ -144,19 +168,30 @@ def test_objective_on_two_samples_against_a_hand_computation() -> None:
     w = policy.log_weights.exp().tolist()
     wv = value.log_weights.exp().tolist()
 
-    def log_mix(weights: list[float], means: list[float], variances: list[float], y: float) -> float:
-        return math.log(sum(wq * math.exp(-0.5 * (y - m) ** 2 / v) / math.sqrt(2 * math.pi * v)
-                            for wq, m, v in zip(weights, means, variances, strict=True)))
+    def log_mix(
+        weights: list[float], means: list[float], variances: list[float], y: float
+    ) -> float:
+        return math.log(
+            sum(
+                wq * math.exp(-0.5 * (y - m) ** 2 / v) / math.sqrt(2 * math.pi * v)
+                for wq, m, v in zip(weights, means, variances, strict=True)
+            )
+        )
 
     surrogate, nll = 0.0, 0.0
     for i in range(2):
-        logp = log_mix(w, policy.mean[:, i, 0].tolist(), policy.var[:, i, 0].tolist(),
-                       actions[i, 0].item())
+        logp = log_mix(
+            w, policy.mean[:, i, 0].tolist(), policy.var[:, i, 0].tolist(), actions[i, 0].item()
+        )
         ratio = math.exp(logp - old_log_probs[i].item())
         clipped = min(max(ratio, 0.8), 1.2)
         surrogate += -min(ratio * advantages[i].item(), clipped * advantages[i].item()) / 2
-        nll += -log_mix(wv, value.mean[:, i, 0].tolist(), value.var[:, i, 0].tolist(),
-                        targets[i].item()) / 2
+        nll += (
+            -log_mix(
+                wv, value.mean[:, i, 0].tolist(), value.var[:, i, 0].tolist(), targets[i].item()
+            )
+            / 2
+        )
     kl = 0.0
     for net in (model.policy_net, model.value_net):
         for layer in net.layers:
@@ -174,8 +209,11 @@ def test_objective_on_two_samples_against_a_hand_computation() -> None:
 def test_kl_counts_each_layer_once_in_the_shared_trunk() -> None:
     torch.manual_seed(0)
     model = GPActorCritic(3, 2, "shared_trunk", (2,), (), 4, 2, "mean_field", 1e-3)
-    per_layer = [layer.kl_divergence() for net in (model.trunk, model.policy_head, model.value_head)
-                 for layer in net.layers]
+    per_layer = [
+        layer.kl_divergence()
+        for net in (model.trunk, model.policy_head, model.value_head)
+        for layer in net.layers
+    ]
     assert len(per_layer) == 3
     torch.testing.assert_close(model.kl_divergence(), torch.stack(per_layer).sum())
 
@@ -190,7 +228,12 @@ def test_training_that_diverges_fails_naming_the_step() -> None:
         with torch.no_grad():
             next(progress.agent.policy.model.parameters()).fill_(float("nan"))  # type: ignore[attr-defined]
 
-    overrides = {"rollout_steps": 16, "minibatch_size": 32, "epochs": 1, "num_inducing": 8,
-                 "num_sigma_points": 2}
+    overrides = {
+        "rollout_steps": 16,
+        "minibatch_size": 32,
+        "epochs": 1,
+        "num_inducing": 8,
+        "num_sigma_points": 2,
+    }
     with pytest.raises(NumericalError, match=r"diverged at env step \d+"):
         train("gppo", EnvSpec("Pendulum-v1", num_envs=2), 0, Budget(256), overrides, poison)

@@ -12,7 +12,10 @@ from gppo.errors import UsageError
 class Budget:
     """A training budget: ``amount`` env steps (summed over parallel envs) or episodes.
 
-    The GPPO paper counts episodes (10k on Walker2d); most baselines count steps.
+    The GPPO paper counts episodes (10k on Walker2d); most baselines count steps. A vector env
+    steps all its copies at once, so a step budget is met to within ``num_envs - 1`` steps (it
+    is exact when ``num_envs`` divides it); an episode budget is checked after each update
+    (PPO, GPPO) or each step (DDPG), so a run stops at the first check where it is met.
     """
 
     amount: int

@@ -55,7 +55,10 @@ def normalise_advantages(advantages: Tensor) -> Tensor:
 
 
 def explained_variance(predicted: Tensor, targets: Tensor) -> float:
-    """``1 - Var[y - y_hat] / Var[y]`` over ``(B,)`` tensors; NaN when the targets are constant."""
+    """``1 - Var[y - y_hat] / Var[y]`` over ``(B,)`` tensors; NaN when the targets are constant
+    or there are fewer than two of them."""
+    if targets.numel() < 2:
+        return float("nan")
     var_y = targets.var()
     if var_y.item() == 0:
         return float("nan")

@@ -1,0 +1,110 @@
+"""Shared tiny configurations for the engine tests.
+
+Every training run in the suite uses these overrides so that one run takes about a second on a
+2-core CPU. No warning filters are added here: the suite runs with warnings as errors
+(pyproject.toml) and nothing third-party has needed an exception so far.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from gppo.algorithms import Budget, Progress, TrainResult, train
+from gppo.envs import EnvSpec
+
+#: Per-algorithm hyperparameter overrides small enough for a run of a few hundred steps.
+_TINY_OVERRIDES: dict[str, dict[str, Any]] = {
+    "ppo": {"rollout_steps": 64, "minibatch_size": 64, "epochs": 2, "hidden": [16, 16]},
+    "ddpg": {
+        "start_steps": 200,
+        "update_after": 100,
+        "update_every": 50,
+        "batch_size": 32,
+        "hidden": [32, 32],
+        "report_every": 100,
+    },
+    "gppo": {
+        "rollout_steps": 64,
+        "minibatch_size": 64,
+        "epochs": 2,
+        "num_inducing": 8,
+        "num_sigma_points": 4,
+    },
+}
+
+#: Parallel envs per algorithm in the tiny runs (PPO exercises the vector path, DDPG one env).
+_TINY_NUM_ENVS: dict[str, int] = {"ppo": 2, "ddpg": 1, "gppo": 2}
+
+#: A step budget that is a multiple of every num_envs above and not of PPO's rollout size
+#: (128 transitions), so PPO's shorter last rollout is exercised; it covers 200-step episodes.
+_TINY_STEPS = 600
+
+#: Seconds after which one test fails rather than hanging the suite (an evaluation or training
+#: loop that never meets its stopping condition would otherwise block CI forever).
+_TEST_TIMEOUT_S = 60
+
+#: ``(algorithm, seed, budget) -> (config, result, progress reports)``.
+TinyTrain = Callable[[str, int, Budget], tuple[Any, TrainResult, list[Progress]]]
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Give every test a timeout (pytest-timeout, from the ``test`` dependency group)."""
+    if not config.pluginmanager.hasplugin("timeout"):
+        return
+    for item in items:
+        if item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(_TEST_TIMEOUT_S))
+
+
+@pytest.fixture(scope="session")
+def tiny_overrides() -> Callable[[str], dict[str, Any]]:
+    """``tiny_overrides(name)``: a fresh copy of the tiny overrides of one algorithm."""
+
+    def get(name: str) -> dict[str, Any]:
+        if name not in _TINY_OVERRIDES:
+            pytest.fail(
+                f"no tiny overrides for the algorithm {name!r}: add them to tests/conftest.py"
+            )
+        return copy.deepcopy(_TINY_OVERRIDES[name])
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def tiny_steps() -> int:
+    """The step budget of the tiny conformance runs."""
+    return _TINY_STEPS
+
+
+@pytest.fixture(scope="session")
+def tiny_env() -> Callable[[str], EnvSpec]:
+    """``tiny_env(name)``: the Pendulum-v1 spec an algorithm's tiny runs use."""
+
+    def get(name: str) -> EnvSpec:
+        return EnvSpec("Pendulum-v1", num_envs=_TINY_NUM_ENVS.get(name, 2))
+
+    return get
+
+
+@pytest.fixture(scope="session")
+def tiny_train(
+    tiny_overrides: Callable[[str], dict[str, Any]], tiny_env: Callable[[str], EnvSpec]
+) -> TinyTrain:
+    """``tiny_train(name, seed, budget)``: a tiny run on Pendulum-v1 that records its reports."""
+
+    def run(name: str, seed: int, budget: Budget) -> tuple[Any, TrainResult, list[Progress]]:
+        reports: list[Progress] = []
+
+        def record(progress: Progress) -> None:
+            reports.append(progress)
+
+        config, result = train(
+            name, tiny_env(name), seed, budget, tiny_overrides(name), callback=record
+        )
+        return config, result, reports
+
+    return run

@@ -1,0 +1,124 @@
+"""The layering of the package, checked on its source with ``ast``.
+
+Data flows one way (DESIGN.md): the engine (envs, models, algorithms, agent, evaluation,
+checkpoint) knows nothing of studies, analysis, MLflow, Optuna, Ray or the CLI; and only
+``cli.py`` prints, everything else logs.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import gppo
+
+PACKAGE = Path(gppo.__file__).resolve().parent
+ENGINE_DIRS = ("envs", "models", "algorithms")
+ENGINE_FILES = ("agent.py", "evaluation.py", "checkpoint.py", "errors.py", "__init__.py")
+FORBIDDEN = ("mlflow", "optuna", "ray", "gppo.study", "gppo.analysis", "gppo.cli")
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
+    """Every module a source file imports, relative imports resolved against ``module``.
+
+    ``from a import b`` yields both ``a`` and ``a.b`` (``b`` may be a submodule).
+    """
+    package = module if is_package else module.rpartition(".")[0]
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base_parts = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                base = ".".join(base_parts + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names)
+    return names
+
+
+def is_forbidden(name: str) -> bool:
+    """Whether ``name`` is one of :data:`FORBIDDEN` or inside one."""
+    return any(name == f or name.startswith(f + ".") for f in FORBIDDEN)
+
+
+def print_calls(source: str) -> list[int]:
+    """Line numbers of calls to the builtin ``print``."""
+    return [
+        node.lineno
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Name)
+        and node.func.id == "print"
+    ]
+
+
+def _engine_files() -> list[Path]:
+    files = [PACKAGE / name for name in ENGINE_FILES if (PACKAGE / name).exists()]
+    for directory in ENGINE_DIRS:
+        files += sorted((PACKAGE / directory).rglob("*.py"))
+    return files
+
+
+ENGINE = _engine_files()
+NOT_CLI = sorted(p for p in PACKAGE.rglob("*.py") if p != PACKAGE / "cli.py")
+
+
+def test_the_checks_see_the_engine() -> None:
+    """The file lists are not empty by accident (a moved package would make the tests vacuous)."""
+    names = {p.relative_to(PACKAGE).as_posix() for p in ENGINE}
+    assert {"algorithms/ppo.py", "envs/make.py", "models/mlp.py", "checkpoint.py"} <= names
+    assert PACKAGE / "envs" / "make.py" in NOT_CLI
+    assert (PACKAGE / "cli.py").exists()
+
+
+@pytest.mark.parametrize(
+    ("source", "module", "expected"),
+    [
+        ("import mlflow.tracking", "gppo.envs.make", True),
+        ("from optuna import Trial", "gppo.envs.make", True),
+        ("import ray", "gppo.agent", True),
+        ("from gppo import cli", "gppo.agent", True),
+        ("from gppo.study.runner import run", "gppo.agent", True),
+        ("from ..analysis import stats", "gppo.algorithms.ppo", True),
+        ("from .. import cli", "gppo.algorithms.ppo", True),
+        ("from . import study", "gppo", True),
+        ("import rayon", "gppo.agent", False),
+        ("from gppo.envs import make_env", "gppo.agent", False),
+        ("from .returns import gae", "gppo.algorithms.ppo", False),
+    ],
+)
+def test_import_checker(source: str, module: str, expected: bool) -> None:
+    """The checker itself: it catches direct, from- and relative imports, and nothing else."""
+    names = imported_modules(source, module, is_package=module == "gppo")
+    assert any(is_forbidden(n) for n in names) is expected
+
+
+def test_print_checker() -> None:
+    """The checker itself: a bare print call is found; a method named print is not."""
+    assert print_calls("x = 1\nprint(x)\n") == [2]
+    assert print_calls("console.print('x')\n") == []
+
+
+@pytest.mark.parametrize("path", ENGINE, ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_engine_imports_nothing_upstream(path: Path) -> None:
+    """No engine module imports MLflow, Optuna, Ray, the study runner, analysis or the CLI."""
+    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
+    bad = sorted(n for n in names if is_forbidden(n))
+    assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
+
+
+@pytest.mark.parametrize("path", NOT_CLI, ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_only_cli_prints(path: Path) -> None:
+    """Library code logs; only ``cli.py`` calls ``print``."""
+    lines = print_calls(path.read_text())
+    assert not lines, f"{path.relative_to(PACKAGE)} calls print() on lines {lines}"

@@ -1,0 +1,144 @@
+"""The ``gppo-study train`` command: one-line errors with exit code 2, and a tiny real run."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from gppo.checkpoint import load_checkpoint
+from gppo.cli import main
+
+
+def _argv(out: Path, **options: str) -> list[str]:
+    """``train`` arguments for a tiny PPO run on Pendulum-v1, with ``options`` replacing them.
+
+    Keys are option names without the dashes (``eval_perturb`` -> ``--eval-perturb``).
+    """
+    base = {"algo": "ppo", "env": "Pendulum-v1", "steps": "64", "out": str(out)}
+    base.update(options)
+    argv = ["train"]
+    for key, value in base.items():
+        argv += [f"--{key.replace('_', '-')}", value]
+    return argv
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """Run ``main`` in-process; argparse's SystemExit counts as the exit code it carries."""
+    try:
+        code = main(argv)
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else 1
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+BAD_INPUTS = {
+    "unknown env": ({"env": "Pendulm-v1"}, "Pendulum-v1"),
+    "unknown algorithm": ({"algo": "nope"}, "nope"),
+    "negative gravity scale": ({"perturb": "gravity=-0.5"}, "positive"),
+    "zero mass scale": ({"perturb": "mass=0"}, "positive"),
+    "wrong vector length": ({"perturb": "gravity=[0,-1]"}, "3 components"),
+    "bad eval perturbation": ({"eval_perturb": "gravity=nope"}, "nope"),
+    "zero steps": ({"steps": "0"}, "--steps"),
+    "zero envs": ({"num_envs": "0"}, "--num-envs"),
+    "unknown --set key": ({"set": "rollout_step=64"}, "rollout_steps"),
+    "wrong --set type": ({"set": "rollout_steps=many"}, "rollout_steps"),
+    "malformed --set": ({"set": "rollout_steps"}, "key=value"),
+    "mujoco-only perturbation on Pendulum": ({"perturb": "mass=1.2"}, "Pendulum-v1"),
+    "mujoco-only eval perturbation on Pendulum": ({"eval_perturb": "friction=0.8"}, "Pendulum-v1"),
+}
+
+
+@pytest.mark.parametrize(("options", "fragment"), BAD_INPUTS.values(), ids=BAD_INPUTS.keys())
+def test_bad_input_exits_2_with_one_line(
+    options: dict[str, str], fragment: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Exit code 2, exactly one line on stderr naming the problem, no traceback, no output."""
+    out = tmp_path / "run"
+    code, _, err = _run(_argv(out, **options), capsys)
+    lines = err.strip().splitlines()
+    assert code == 2
+    assert len(lines) == 1, f"expected one line on stderr, got {len(lines)}:\n{err}"
+    assert fragment in lines[0]
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_without_device_is_usage_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Asking for CUDA where there is none is a one-line usage error."""
+    out = tmp_path / "run"
+    code, _, err = _run(_argv(out, device="cuda"), capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
+    assert "CUDA" in err
+    assert not out.exists()
+
+
+def test_console_script_error(tmp_path: Path) -> None:
+    """The installed ``gppo-study`` script: exit 2, one stderr line, no traceback."""
+    script = Path(sys.executable).parent / "gppo-study"
+    assert script.exists(), "the console script is not installed next to this Python"
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [str(script), *_argv(out, env="Walker2d-v9")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+        check=False,
+    )
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2
+    assert len(lines) == 1, proc.stderr
+    assert "Walker2d-v5" in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_tiny_successful_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 256-step PPO run writes its checkpoint, both evaluations, episodes and run.json."""
+    out = tmp_path / "run"
+    argv = [
+        "train", "--algo", "ppo", "--env", "Pendulum-v1", "--steps", "256", "--num-envs", "2",
+        "--set", "rollout_steps=64", "--eval-episodes", "2", "--eval-perturb", "nominal",
+        "--eval-perturb", "gravity=0.5", "--out", str(out),
+    ]  # fmt: skip
+    code, stdout, err = _run(argv, capsys)
+    assert code == 0, err
+    assert err == ""
+    assert {p.name for p in out.iterdir()} >= {
+        "checkpoint.pt", "evaluation.csv", "training_episodes.csv", "run.json",
+    }  # fmt: skip
+
+    with (out / "evaluation.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["perturbation"] for r in rows] == ["nominal"] * 2 + ["gravity=0.5"] * 2
+    assert [int(r["length"]) for r in rows] == [200] * 4
+    assert all(float(r["return"]) <= 0 for r in rows)
+
+    with (out / "training_episodes.csv").open(newline="") as f:
+        assert next(csv.reader(f)) == ["episode", "return", "length"]
+
+    run = json.loads((out / "run.json").read_text())
+    assert run["algorithm"] == "ppo"
+    assert run["env"] == "Pendulum-v1"
+    assert run["perturbation"] == "nominal"
+    assert run["num_envs"] == 2
+    assert run["env_steps"] == 256
+    assert run["config"]["rollout_steps"] == 64
+
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    assert ckpt.algorithm == "ppo"
+    assert ckpt.env_steps == 256
+    assert ckpt.config.rollout_steps == 64
+    assert "gravity=0.5" in stdout

@@ -1,0 +1,139 @@
+"""N-episode evaluation: exact episode counts, agreement with a hand-stepped env, seeding."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from gppo.agent import ActionScaler, Agent
+from gppo.algorithms import ALGORITHMS
+from gppo.envs import EnvSpec, ObservationNormalizer, make_env, parse_perturbation
+from gppo.errors import UsageError
+from gppo.evaluation import evaluate
+
+
+def _agent(env_id: str, seed: int = 0) -> Agent:
+    """An untrained PPO agent (stochastic Gaussian policy, std 1) for ``env_id``."""
+    env = make_env(env_id)
+    try:
+        obs_dim = int(np.prod(env.observation_space.shape))  # type: ignore[arg-type]
+        low, high = env.action_space.low, env.action_space.high  # type: ignore[attr-defined]
+    finally:
+        env.close()
+    entry = ALGORITHMS["ppo"]
+    torch.manual_seed(seed)
+    config = entry.make_config({"hidden": [16, 16]})
+    policy = entry.make_policy(entry.build_modules(config, obs_dim, len(low)))
+    normalizer = ObservationNormalizer(obs_dim)
+    normalizer.update(np.random.default_rng(seed).normal(size=(32, obs_dim)))
+    return Agent(policy, normalizer, ActionScaler(low, high), torch.device("cpu"))
+
+
+@pytest.fixture(scope="module")
+def hopper_agent() -> Agent:
+    """Hopper-v5 episodes end by termination at varying lengths: a stricter test than Pendulum."""
+    return _agent("Hopper-v5")
+
+
+@pytest.fixture(scope="module")
+def pendulum_agent() -> Agent:
+    """Pendulum-v1 episodes always last 200 steps."""
+    return _agent("Pendulum-v1")
+
+
+def _by_hand(agent: Agent, env_id: str, episodes: int, deterministic: bool, seed: int) -> Any:
+    """The reference: one env stepped by hand, reset with ``seed`` once, then unseeded."""
+    env = make_env(env_id)
+    generator = torch.Generator().manual_seed(seed)
+    returns, lengths = [], []
+    try:
+        obs, _ = env.reset(seed=seed)
+        for _ in range(episodes):
+            total, length, done = 0.0, 0, False
+            while not done:
+                action = agent.act(obs[None], deterministic=deterministic, generator=generator)[0]
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                length += 1
+                done = terminated or truncated
+            returns.append(total)
+            lengths.append(length)
+            obs, _ = env.reset()
+    finally:
+        env.close()
+    return returns, lengths
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_matches_hand_stepped_env(hopper_agent: Agent, deterministic: bool) -> None:
+    """One env: the returns and lengths are exactly those of stepping the env by hand."""
+    result = evaluate(hopper_agent, EnvSpec("Hopper-v5"), 3, deterministic=deterministic, seed=4)
+    returns, lengths = _by_hand(hopper_agent, "Hopper-v5", 3, deterministic, 4)
+    assert result.lengths.tolist() == lengths
+    np.testing.assert_allclose(result.returns, returns, rtol=1e-12)
+    assert result.deterministic is deterministic
+
+
+def test_exact_number_of_episodes_over_parallel_envs(hopper_agent: Agent) -> None:
+    """5 episodes over 3 envs: exactly 5 results, with plausible lengths."""
+    result = evaluate(hopper_agent, EnvSpec("Hopper-v5", num_envs=3), 5, deterministic=False)
+    assert result.returns.shape == result.lengths.shape == (5,)
+    assert result.returns.dtype == np.float64
+    assert result.lengths.dtype == np.int64
+    assert ((result.lengths >= 1) & (result.lengths <= 1000)).all()
+    assert len(set(result.lengths.tolist())) > 1  # terminations: lengths differ
+    assert result.mean == pytest.approx(result.returns.mean())
+
+
+def test_pendulum_lengths_are_the_time_limit(pendulum_agent: Agent) -> None:
+    """Pendulum-v1 only truncates, at 200 steps: every length is 200."""
+    result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=3), 5, deterministic=True)
+    assert result.lengths.tolist() == [200] * 5
+    assert np.isfinite(result.returns).all()
+
+
+def test_fewer_episodes_than_envs(pendulum_agent: Agent) -> None:
+    """Two episodes asked of four envs: two results."""
+    result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=4), 2)
+    assert result.returns.shape == (2,)
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_same_seed_reproduces(hopper_agent: Agent, deterministic: bool) -> None:
+    """The same seed gives identical returns; with sampling, another seed gives others."""
+    spec = EnvSpec("Hopper-v5", num_envs=2)
+    a = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=1)
+    b = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=1)
+    np.testing.assert_array_equal(a.returns, b.returns)
+    np.testing.assert_array_equal(a.lengths, b.lengths)
+    c = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=2)
+    assert not np.array_equal(a.returns, c.returns)
+
+
+def test_evaluation_does_not_update_normalizer(pendulum_agent: Agent) -> None:
+    """The agent's observation statistics are frozen during evaluation."""
+    before = pendulum_agent.normalizer.stats.state_dict()
+    evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=2), 2)
+    after = pendulum_agent.normalizer.stats.state_dict()
+    np.testing.assert_array_equal(after["mean"], before["mean"])
+    assert after["count"] == before["count"]
+
+
+def test_perturbation_is_evaluated(pendulum_agent: Agent) -> None:
+    """Evaluating on a perturbed variant runs those dynamics and records the env."""
+    spec = EnvSpec("Pendulum-v1", num_envs=2)
+    moon = spec.with_perturbation(parse_perturbation("gravity=moon"))
+    nominal = evaluate(pendulum_agent, spec, 2, seed=0)
+    perturbed = evaluate(pendulum_agent, moon, 2, seed=0)
+    assert perturbed.env == moon
+    assert not np.array_equal(nominal.returns, perturbed.returns)
+
+
+@pytest.mark.parametrize("episodes", [0, -3])
+def test_no_episodes_is_usage_error(pendulum_agent: Agent, episodes: int) -> None:
+    """At least one episode is needed."""
+    with pytest.raises(UsageError, match="episode"):
+        evaluate(pendulum_agent, EnvSpec("Pendulum-v1"), episodes)
