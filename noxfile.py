@@ -50,9 +50,22 @@ def smoke(session: nox.Session) -> None:
     install_project(session)
     out = session.create_tmp()
     session.run(
-        "gppo-study", "train", "--algo", "ppo", "--env", "InvertedPendulum-v5", "--steps", "4096",
-        "--eval-episodes", "5", "--eval-perturb", "nominal", "--eval-perturb", "gravity=0.5",
-        "--out", f"{out}/smoke",
+        "gppo-study",
+        "train",
+        "--algo",
+        "ppo",
+        "--env",
+        "InvertedPendulum-v5",
+        "--steps",
+        "4096",
+        "--eval-episodes",
+        "5",
+        "--eval-perturb",
+        "nominal",
+        "--eval-perturb",
+        "gravity=0.5",
+        "--out",
+        f"{out}/smoke",
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import sys
 import time
 from collections import deque
@@ -23,7 +24,9 @@ from gppo.evaluation import evaluate
 from gppo.models.dspp import NumericalError
 
 # No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
-out = Console(highlight=False, markup=False, soft_wrap=True)
+out = Console(
+    highlight=False, markup=False, soft_wrap=True, width=None if sys.stdout.isatty() else 160
+)
 err = Console(stderr=True, highlight=False, markup=False, soft_wrap=True)
 
 
@@ -153,6 +156,123 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load(path: str) -> tuple[Any, Any]:
+    from gppo.study.plan import expand
+    from gppo.study.spec import load_study
+
+    spec = load_study(path)
+    return spec, expand(spec)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from gppo.study.plan import plan_table
+
+    spec, plan = _load(args.study)
+    out.print(plan_table(plan, None))
+    out.print(f"{len(plan.runs)} runs in study {spec.name!r}")
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from gppo.study.plan import plan_table
+    from gppo.study.runner import statuses
+
+    spec, plan = _load(args.study)
+    states = statuses(spec, plan)
+    out.print(plan_table(plan, states))
+    counts: dict[str, int] = {}
+    for state in states.values():
+        counts[state] = counts.get(state, 0) + 1
+    out.print(", ".join(f"{n} {state}" for state, n in sorted(counts.items())))
+    return 0
+
+
+class LiveDisplay:
+    """The runner's live view: counts of done/running/failed runs, each run's progress, ETA."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.state = {name: "queued" for name in names}
+        self.progress: dict[str, tuple[int, int]] = {}
+        self.started = time.perf_counter()
+
+    def __call__(self, event: Any) -> None:
+        if event.kind == "started":
+            self.state[event.name] = "running"
+        elif event.kind == "progress":
+            self.progress[event.name] = (event.done, event.total)
+        elif event.outcome is not None:
+            self.state[event.name] = event.outcome.status
+            if event.outcome.status != "FINISHED":
+                err.print(f"run {event.name} {event.outcome.status}: {event.outcome.error}")
+
+    def render(self) -> Any:
+        from rich.table import Table
+
+        done = sum(s == "FINISHED" for s in self.state.values())
+        failed = sum(s in ("FAILED", "KILLED") for s in self.state.values())
+        running = [n for n, s in self.state.items() if s == "running"]
+        fractions = [
+            min(self.progress.get(n, (0, 1))[0] / max(self.progress.get(n, (0, 1))[1], 1), 1.0)
+            for n in running
+        ]
+        total = len(self.state)
+        complete = done + failed + sum(fractions)
+        elapsed = time.perf_counter() - self.started
+        eta = elapsed * (total - complete) / complete if complete > 0 else float("nan")
+        table = Table(
+            title=f"{done} finished, {len(running)} running, {failed} failed, "
+            f"{total - done - failed - len(running)} queued of {total}; "
+            f"elapsed {elapsed:.0f}s, ETA {eta:.0f}s"
+        )
+        table.add_column("running run")
+        table.add_column("progress", justify="right")
+        for name, fraction in zip(running, fractions, strict=True):
+            d, t = self.progress.get(name, (0, 0))
+            table.add_row(name, f"{d:,}/{t:,} ({100 * fraction:.0f}%)")
+        return table
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from rich.live import Live
+
+    from gppo.study.executors import LocalExecutor, RayExecutor
+    from gppo.study.runner import run_study, statuses
+
+    spec, plan = _load(args.study)
+    workers = args.workers or getattr(spec.executor, "workers", None)
+    executor = (
+        RayExecutor(spec.executor.address)
+        if spec.executor.kind == "ray"
+        else LocalExecutor(workers)
+    )
+    todo = [
+        r.name
+        for r, s in zip(plan.runs, statuses(spec, plan).values(), strict=True)
+        if s != "FINISHED"
+    ]
+    out.print(
+        f"study {spec.name!r}: {len(plan.runs)} runs, {len(todo)} to run; "
+        f"tracking {spec.tracking_uri}"
+    )
+    display = LiveDisplay(todo)
+    with Live(display.render(), console=out, refresh_per_second=2, transient=False) as live:
+
+        def events(event: Any) -> None:
+            display(event)
+            live.update(display.render())
+
+        result = run_study(spec, plan, executor, events)
+    out.print()
+    finished = sum(o.status == "FINISHED" for o in result.outcomes)
+    out.print(
+        f"done: {finished} finished, {len(result.failed)} failed, "
+        f"{len(result.skipped)} already finished (skipped)"
+    )
+    for outcome in result.failed:
+        out.print(f"  {outcome.status}: {outcome.name}: {outcome.error}")
+    return 1 if result.failed else 0
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -195,11 +315,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     p.add_argument("--out", help="output folder (default runs/<algo>-<env>-<perturb>-seed<seed>)")
     p.set_defaults(func=cmd_train)
+    for name, func, what in (
+        ("run", cmd_run, "run every unfinished run of a study"),
+        ("plan", cmd_plan, "print a study's expanded grid"),
+        ("status", cmd_status, "show a study's state from MLflow"),
+    ):
+        sp = sub.add_parser(name, help=what)
+        sp.add_argument("study", help="the study file (study.yaml)")
+        if name == "run":
+            sp.add_argument("--workers", type=_positive_int, help="override executor workers")
+        sp.set_defaults(func=func)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gppo-study`` console script; returns the exit code."""
+    logging.getLogger("mlflow").setLevel(logging.WARNING)  # its INFO lines are setup chatter
+    logging.getLogger("alembic").setLevel(logging.WARNING)
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit_:  # usage errors and --help: return the code, do not raise

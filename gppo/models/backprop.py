@@ -37,7 +37,7 @@ def mlp_forward(net: nn.Sequential, x: Tensor) -> tuple[Tensor, list[Tensor]]:
     for i, lin in enumerate(linears):
         h = torch.addmm(lin.bias, h, lin.weight.t())
         if i < len(linears) - 1:
-            h = torch.tanh(h) if act == "tanh" else torch.relu(h)
+            h = h.tanh_() if act == "tanh" else h.relu_()  # in place: h is a fresh addmm output
         saved.append(h)
     return h, saved
 

@@ -1,0 +1,147 @@
+"""Executors: where the grid's runs execute. Local processes, or tasks on a Ray cluster.
+
+Both take the same :class:`~gppo.study.plan.RunSpec` s and call the same
+:func:`~gppo.study.runner.execute_run`, and both report through the same events so that the
+runner's display and summary do not care which one ran the work.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from gppo.study.cell import RunOutcome, TrackingContext, execute_run
+from gppo.study.plan import RunSpec
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the display should show: a run started, progressed or ended."""
+
+    name: str
+    kind: str  # "started" | "progress" | "ended"
+    done: int = 0
+    total: int = 0
+    outcome: RunOutcome | None = None
+
+
+EventSink = Callable[[Event], None]
+
+
+class Executor(Protocol):
+    def run(
+        self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
+    ) -> list[RunOutcome]: ...
+
+
+def _die_with_parent() -> None:
+    """Worker initializer: on Linux, ask the kernel to kill this worker when the runner dies.
+
+    Without it a ``kill -9`` of the runner leaves workers training orphaned runs; with it their
+    runs stay RUNNING, and the next runner knows them as stale and reruns them.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def _local_worker(run: RunSpec, context: TrackingContext, updates: Any) -> RunOutcome:
+    """A worker process: one torch thread (set by ``train``), progress into the queue."""
+    updates.put(Event(run.name, "started"))
+
+    def progress(name: str, done: int, total: int) -> None:
+        updates.put(Event(name, "progress", done, total))
+
+    return execute_run(run, context, progress)
+
+
+class LocalExecutor:
+    """Each run in its own process, ``workers`` at a time (spawned: no state leaks in)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers or os.cpu_count() or 1
+
+    def run(
+        self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
+    ) -> list[RunOutcome]:
+        ctx = multiprocessing.get_context("spawn")
+        outcomes: list[RunOutcome] = []
+        with ctx.Manager() as manager:
+            updates = manager.Queue()
+            with ProcessPoolExecutor(
+                self.workers, mp_context=ctx, initializer=_die_with_parent
+            ) as pool:
+                pending: set[Future[RunOutcome]] = {
+                    pool.submit(_local_worker, run, context, updates) for run in runs
+                }
+                try:
+                    while pending:
+                        done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                        _drain(updates, events)
+                        for future in done:
+                            outcome = future.result()
+                            outcomes.append(outcome)
+                            events(Event(outcome.name, "ended", outcome=outcome))
+                except BaseException:
+                    for future in pending:
+                        future.cancel()
+                    raise
+                _drain(updates, events)
+        return outcomes
+
+
+def _drain(updates: Any, events: EventSink) -> None:
+    while True:
+        try:
+            events(updates.get_nowait())
+        except queue.Empty:
+            return
+
+
+class RayExecutor:
+    """Each run as a Ray task on an existing cluster (``ray start --head``, or a real one).
+
+    Tasks ask for one CPU each; the cluster decides where they run. Progress within a run is not
+    streamed back (only starts and ends): the MLflow store holds the curves.
+    """
+
+    def __init__(self, address: str, num_cpus_per_run: float = 1.0) -> None:
+        self.address = address
+        self.num_cpus_per_run = num_cpus_per_run
+
+    def run(
+        self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
+    ) -> list[RunOutcome]:
+        import ray  # imported here: only users of this executor need Ray installed
+
+        ray.init(address=self.address, ignore_reinit_error=True, log_to_driver=False)
+        task = ray.remote(num_cpus=self.num_cpus_per_run)(execute_run)
+        refs = {task.remote(run, context): run for run in runs}
+        for run in runs:
+            events(Event(run.name, "started"))
+        outcomes: list[RunOutcome] = []
+        try:
+            while refs:
+                ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+                for ref in ready:
+                    refs.pop(ref)
+                    outcome = ray.get(ref)
+                    outcomes.append(outcome)
+                    events(Event(outcome.name, "ended", outcome=outcome))
+                if not ready:
+                    time.sleep(0.1)
+        except BaseException:
+            for ref in refs:
+                ray.cancel(ref)
+            raise
+        return outcomes

@@ -1,0 +1,153 @@
+"""The study runner: from a plan to exactly one FINISHED MLflow run per grid cell.
+
+``run_study`` holds a lock on the study's output folder (one runner per study at a time, so a
+RUNNING cell it finds at start is stale: left by a runner that was killed), opens or creates the
+study's experiment and parent run, skips cells whose config hash already has a FINISHED run,
+soft-deletes the FAILED, KILLED and stale RUNNING runs of the cells it reruns (so that each cell
+ends with one run), hands the rest to the executor and closes the parent run.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import subprocess
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mlflow.entities import Run
+
+from gppo.errors import UsageError
+from gppo.study.cell import RunOutcome, TrackingContext
+from gppo.study.executors import EventSink, Executor
+from gppo.study.plan import Plan
+from gppo.study.spec import StudySpec
+from gppo.study.tracking import TAG_PREFIX, Store
+
+ROLE = f"{TAG_PREFIX}role"
+HASH = f"{TAG_PREFIX}config_hash"
+
+
+def git_provenance() -> dict[str, str]:
+    """The code's git commit and whether the work tree had uncommitted changes."""
+    root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", *args], cwd=root, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+
+    try:
+        return {
+            "git_commit": git("rev-parse", "HEAD"),
+            "git_dirty": str(bool(git("status", "--porcelain", "--untracked-files=no"))),
+        }
+    except (OSError, subprocess.SubprocessError):
+        return {"git_commit": "unknown", "git_dirty": "unknown"}
+
+
+@contextmanager
+def study_lock(output: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``output/.runner.lock`` (released even on ``kill -9``)."""
+    output.mkdir(parents=True, exist_ok=True)
+    path = output / ".runner.lock"
+    with path.open("a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"{output}: another gppo-study runner holds this study") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def cell_runs(store: Store, experiment_id: str) -> dict[str, list[Run]]:
+    """The study's child runs grouped by config hash (active runs only)."""
+    out: dict[str, list[Run]] = {}
+    for run in store.runs(experiment_id, f"tags.`{ROLE}` = 'cell'"):
+        out.setdefault(run.data.tags.get(HASH, ""), []).append(run)
+    return out
+
+
+def cell_status(runs: list[Run]) -> str:
+    """A cell's state from its runs: FINISHED if any finished, else the newest run's status."""
+    if not runs:
+        return "new"
+    if any(r.info.status == "FINISHED" for r in runs):
+        return "FINISHED"
+    return str(max(runs, key=lambda r: r.info.start_time or 0).info.status)
+
+
+def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
+    """Each planned run's state in the study's store, by run name (``new`` if never run)."""
+    store = Store(spec.tracking_uri)
+    experiment = store.call(store.client.get_experiment_by_name, spec.name)
+    if experiment is None:
+        return {run.name: "new" for run in plan.runs}
+    grouped = cell_runs(store, str(experiment.experiment_id))
+    return {run.name: cell_status(grouped.get(run.config_hash, [])) for run in plan.runs}
+
+
+@dataclass
+class StudyResult:
+    """What one ``run_study`` call did."""
+
+    skipped: list[str] = field(default_factory=list)
+    outcomes: list[RunOutcome] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[RunOutcome]:
+        return [o for o in self.outcomes if o.status != "FINISHED"]
+
+
+def _parent_run(
+    store: Store, experiment_id: str, spec: StudySpec, provenance: Mapping[str, str]
+) -> str:
+    parents = store.runs(experiment_id, f"tags.`{ROLE}` = 'study'")
+    if parents:
+        run_id = str(parents[0].info.run_id)
+        store.call(store.client.update_run, run_id, "RUNNING")
+        return run_id
+    tags = {ROLE: "study", **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()}}
+    run = store.call(store.client.create_run, experiment_id, tags=tags, run_name=spec.name)
+    return str(run.info.run_id)
+
+
+def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink) -> StudyResult:
+    """Run every cell of ``plan`` that has no FINISHED run yet; see the module docstring."""
+    result = StudyResult()
+    with study_lock(Path(spec.output)):
+        store = Store(spec.tracking_uri)
+        experiment_id = store.experiment(spec.name)
+        provenance = {**git_provenance(), "study": spec.name}
+        parent = _parent_run(store, experiment_id, spec, provenance)
+        grouped = cell_runs(store, experiment_id)
+        todo = []
+        for run in plan.runs:
+            previous = grouped.get(run.config_hash, [])
+            if cell_status(previous) == "FINISHED":
+                result.skipped.append(run.name)
+                continue
+            for stale in previous:  # FAILED, KILLED, or RUNNING left by a killed runner
+                store.call(store.client.delete_run, stale.info.run_id)
+            todo.append(run)
+        context = TrackingContext(store.uri, experiment_id, parent, provenance)
+        status = "KILLED"
+        try:
+            result.outcomes = executor.run(todo, context, events)
+            status = "FAILED" if result.failed else "FINISHED"
+        finally:
+            if status == "KILLED":  # interrupted: no cell of this session stays RUNNING
+                for runs in cell_runs(store, experiment_id).values():
+                    for r in runs:
+                        if r.info.status == "RUNNING":
+                            store.call(store.client.set_terminated, r.info.run_id, "KILLED")
+            store.call(store.client.set_terminated, parent, status)
+    return result

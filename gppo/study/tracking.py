@@ -1,0 +1,178 @@
+"""MLflow tracking: one experiment per study, a parent run, and one child run per grid cell.
+
+Everything goes through :class:`Store`, which retries the transient "database is locked" errors
+that several processes writing one sqlite file produce (DESIGN.md), so a metric is delayed,
+never dropped. Metrics are batched: a single ``log_metric`` costs ~24 ms on sqlite, a batch of
+200 ~45 ms, so :class:`RunTracker` buffers and flushes in batches of up to 1000.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import re
+import time
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, TypeVar
+
+from mlflow.entities import Metric, Param, Run, RunTag
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+
+from gppo.algorithms.progress import Progress
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+#: MLflow's batch limits (log_batch): metrics, params, tags per call.
+MAX_METRICS, MAX_PARAMS, MAX_TAGS = 1000, 100, 100
+TAG_PREFIX = "gppo."
+
+
+def metric_key(*parts: str) -> str:
+    """A valid MLflow metric key from readable parts (``eval``, ``gravity=0.5``, ``mean``).
+
+    MLflow allows letters, digits, ``_ - . / : `` and spaces; a perturbation's ``=`` becomes
+    ``:`` and its ``,`` and brackets become spaces: ``eval/gravity:0.5/return_mean``. Slashes
+    inside a part (``loss/policy``) are kept.
+    """
+    cleaned = [re.sub(r"[^\w.\-: /]", " ", p.replace("=", ":")).strip() for p in parts]
+    return "/".join(re.sub(r"\s+", " ", c) for c in cleaned)
+
+
+def _is_transient(err: Exception) -> bool:
+    text = str(err).lower()
+    return "database is locked" in text or "database table is locked" in text or "busy" in text
+
+
+class Store:
+    """An MLflow tracking store (sqlite file, server URL, ...) with retries on lock contention."""
+
+    def __init__(self, uri: str, retry_seconds: float = 120.0) -> None:
+        self.uri = uri
+        self.client = MlflowClient(tracking_uri=uri)
+        self.retry_seconds = retry_seconds
+
+    def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Call ``fn`` and retry with jittered backoff while the store reports it is locked."""
+        deadline = time.monotonic() + self.retry_seconds
+        delay = 0.05
+        while True:
+            try:
+                return fn(*args, **kwargs)
+            except Exception as err:  # MLflow wraps SQLAlchemy's OperationalError variously
+                if not _is_transient(err) or time.monotonic() > deadline:
+                    raise
+                log.debug("tracking store busy (%s); retrying in %.2fs", err, delay)
+                time.sleep(delay * (0.5 + random.random()))
+                delay = min(delay * 2, 2.0)
+
+    def experiment(self, name: str) -> str:
+        """The id of the experiment called ``name``, created if absent (safe under races)."""
+        found = self.call(self.client.get_experiment_by_name, name)
+        if found is not None:
+            return str(found.experiment_id)
+        try:
+            return str(self.call(self.client.create_experiment, name))
+        except MlflowException:  # another process created it first
+            found = self.call(self.client.get_experiment_by_name, name)
+            if found is None:
+                raise
+            return str(found.experiment_id)
+
+    def runs(self, experiment_id: str, filter_string: str = "") -> list[Run]:
+        """Every run of the experiment that matches ``filter_string`` (all pages)."""
+        out: list[Run] = []
+        token = None
+        while True:
+            page = self.call(
+                self.client.search_runs,
+                [experiment_id],
+                filter_string,
+                max_results=1000,
+                page_token=token,
+            )
+            out.extend(page)
+            token = page.token
+            if not token:
+                return out
+
+    def log_batch(
+        self,
+        run_id: str,
+        metrics: Iterable[Metric] = (),
+        params: Mapping[str, Any] | None = None,
+        tags: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Log any number of metrics, params and tags in as few calls as MLflow allows."""
+        metric_list = list(metrics)
+        param_list = [Param(k, str(v)[:6000]) for k, v in (params or {}).items()]
+        tag_list = [RunTag(k, str(v)) for k, v in (tags or {}).items()]
+        while metric_list or param_list or tag_list:
+            self.call(
+                self.client.log_batch,
+                run_id,
+                metric_list[:MAX_METRICS],
+                param_list[:MAX_PARAMS],
+                tag_list[:MAX_TAGS],
+                synchronous=True,
+            )
+            metric_list = metric_list[MAX_METRICS:]
+            param_list = param_list[MAX_PARAMS:]
+            tag_list = tag_list[MAX_TAGS:]
+
+
+class MetricBuffer:
+    """Collects metrics for one run and writes them in batches.
+
+    A flush happens when ``max_items`` are waiting or ``max_seconds`` have passed since the last
+    one, and always on :meth:`flush`.
+    """
+
+    def __init__(
+        self, store: Store, run_id: str, max_items: int = 900, max_seconds: float = 10.0
+    ) -> None:
+        self.store, self.run_id = store, run_id
+        self.max_items, self.max_seconds = max_items, max_seconds
+        self.pending: list[Metric] = []
+        self.last_flush = time.monotonic()
+        self.logged = 0
+
+    def add(self, key: str, value: float, step: int) -> None:
+        self.pending.append(Metric(key, float(value), int(time.time() * 1000), int(step)))
+        if (
+            len(self.pending) >= self.max_items
+            or time.monotonic() - self.last_flush >= self.max_seconds
+        ):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            self.store.log_batch(self.run_id, self.pending)
+            self.logged += len(self.pending)
+            self.pending = []
+        self.last_flush = time.monotonic()
+
+
+class RunTracker:
+    """The engine's progress callback for one child run: training curves into MLflow.
+
+    Logged against env steps: every finished training episode's return and length
+    (``train/episode_return``, ``train/episode_length``, stepped at the env step where the
+    episode ended) and every update metric (losses, KL, SPS, GPPO's uncertainty and
+    calibration) under its own name, plus ``train/episodes``.
+    """
+
+    def __init__(self, buffer: MetricBuffer) -> None:
+        self.buffer = buffer
+
+    def __call__(self, progress: Progress, /) -> None:
+        for ret, length, step in zip(
+            progress.episode_returns, progress.episode_lengths, progress.episode_steps, strict=True
+        ):
+            self.buffer.add("train/episode_return", ret, step)
+            self.buffer.add("train/episode_length", length, step)
+        self.buffer.add("train/episodes", progress.episodes, progress.env_steps)
+        for key, value in progress.metrics.items():
+            if value == value:  # NaN (e.g. explained variance of constant targets) is skipped
+                self.buffer.add(metric_key(key), value, progress.env_steps)

@@ -1,0 +1,89 @@
+# quickstart: GPPO, PPO and DDPG on InvertedPendulum-v5, 3 seeds, evaluated under three gravities.
+#
+#     gppo-study plan studies/quickstart.yaml     # the 9 runs, nothing started
+#     gppo-study run studies/quickstart.yaml      # about 6 minutes on 2 CPU cores
+#
+# A study file is data only: YAML tags (!!python/..., !anything) are refused, unknown keys are
+# errors, and every value is checked against the engine when the file is loaded, so a typo fails
+# at once with <file>:<line>: <field.path>: <what is wrong>, before anything starts.
+#
+# Sections:
+#   name           letters, digits, _ - . ; names the output folder and the MLflow experiment.
+#   tracking       an MLflow URI (sqlite:///path/mlflow.db, http://host:5000). Left out: a sqlite
+#                  store at <output>/mlflow.db, nothing to start. Browse it with
+#                  mlflow ui --backend-store-uri sqlite:///runs/quickstart/mlflow.db
+#   output         folder for the study's files (default runs/<name>), relative to where you run.
+#   seeds          a count N (seeds 0..N-1) or a list of distinct seeds, e.g. [0, 7, 42].
+#   algorithms     each a registered name (gppo, ppo, ddpg) with `overrides` (hyperparameters by
+#                  config field name, over the defaults) and `env_overrides` (per env id, over
+#                  `overrides`). Unknown names or values of the wrong type are load-time errors.
+#   environments   each a Gymnasium id with exactly one budget, `steps` (summed over parallel envs)
+#                  or `episodes`, and optionally `num_envs` (default: the algorithm's, 8 for PPO and
+#                  GPPO, 1 for DDPG).
+#   perturbations  `train`: dynamics to train under, one grid axis (nominal = unchanged).
+#                  `evaluate`: every trained model is evaluated under each of these; this is how
+#                  robustness to modified gravity is measured. Forms: nominal, gravity=0.5,
+#                  gravity=moon, gravity=[0,0,-5], mass=1.2, friction=0.8, combined with commas.
+#   evaluation     `episodes` of the final evaluation per variant; `every` env steps between
+#                  periodic evaluations during training (null: final only) with `periodic_episodes`
+#                  each; `deterministic`: act with the mean action (true) or sample.
+#   executor       kind: local, with `workers` processes (default: the CPU count), or kind: ray,
+#                  with `address` (auto, ray://host:10001) and optional per-run `resources`.
+#
+# The grid is seeds x algorithms x environments x training perturbations: 3 x 3 x 1 x 1 = 9 runs.
+# Each run has a hash of everything that determines its result; rerunning the study skips the
+# runs already finished with the same hash, so editing one algorithm's overrides reruns only its
+# runs.
+#
+# Sizing, measured on this project's 2-core machine (seed 0, one torch thread per run, 50k steps,
+# 3 x 20 final evaluation episodes; the periodic evaluations below add about half as much again):
+#   PPO   ~9 s training (~5,800 steps/s) + ~4 s evaluation   -> returns 1000 under all 3 gravities
+#   GPPO ~18 s training (~2,700 steps/s) + ~8 s evaluation   -> 1000 nominal, ~700 at gravity 0.5
+#   DDPG ~116 s training (~430 steps/s: one gradient step per env step) + ~11 s evaluation
+# About 9 CPU-minutes for the 9 runs; with 2 workers the DDPG runs set the pace and the study
+# ends after about 5-6 minutes, inside the 10-minute target with room for start-up and tracking.
+# Why not 30k steps: there GPPO was still near 170 (it first reaches ~900 at ~40k, DESIGN.md).
+
+name: quickstart
+
+seeds: 3
+
+algorithms:
+  - name: gppo
+    # Suited to a 1-D action task (DESIGN.md): a critic hidden width of 8 rather than act_dim = 1
+    # (a single GP bottleneck), 64 inducing points, and the usual PPO rollout/step sizes in place
+    # of the authors' Walker2d settings.
+    overrides:
+      value_hidden: [8]
+      rollout_steps: 256
+      epochs: 5
+      lr: 0.003
+      clip_eps: 0.2
+      gamma: 0.99
+      gae_lambda: 0.95
+      num_inducing: 64
+  - name: ppo
+    # Defaults: 64x64 tanh MLPs, 8 envs x 256 steps, normalised observations and value targets.
+  - name: ddpg
+    overrides:
+      # 5k uniform-random steps instead of 10k: more of a short budget goes to learning.
+      start_steps: 5000
+
+environments:
+  - id: InvertedPendulum-v5
+    # 50k steps: enough for all three to balance the pole (PPO gets there at ~30k, GPPO ~40k).
+    steps: 50000
+
+perturbations:
+  train: [nominal]
+  evaluate: [nominal, gravity=0.5, gravity=1.5]
+
+evaluation:
+  episodes: 20
+  every: 10000            # evaluations at 10k, 20k, 30k, 40k steps: robustness curves
+  periodic_episodes: 5
+  deterministic: true
+
+executor:
+  kind: local
+  workers: 2
