@@ -42,12 +42,19 @@ class Executor(Protocol):
     ) -> list[RunOutcome]: ...
 
 
-def _die_with_parent() -> None:
-    """Worker initializer: on Linux, ask the kernel to kill this worker when the runner dies.
+_updates: Any = None  # the worker's end of the runner's event queue (set by _init_worker)
 
-    Without it a ``kill -9`` of the runner leaves workers training orphaned runs; with it their
-    runs stay RUNNING, and the next runner knows them as stale and reruns them.
+
+def _init_worker(updates: Any) -> None:
+    """Worker initializer: keep the event queue; on Linux, die with the runner.
+
+    The queue comes through the initializer because a multiprocessing queue can only be handed
+    to a process as it starts (no Manager process that a ``kill -9`` would orphan). Asking the
+    kernel to SIGKILL the worker when its parent dies means a killed runner leaves no worker
+    training an orphaned run: the run stays RUNNING and the next runner reruns it as stale.
     """
+    global _updates
+    _updates = updates
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -55,12 +62,12 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
 
 
-def _local_worker(run: RunSpec, context: TrackingContext, updates: Any) -> RunOutcome:
+def _local_worker(run: RunSpec, context: TrackingContext) -> RunOutcome:
     """A worker process: one torch thread (set by ``train``), progress into the queue."""
-    updates.put(Event(run.name, "started"))
+    _updates.put(Event(run.name, "started"))
 
     def progress(name: str, done: int, total: int) -> None:
-        updates.put(Event(name, "progress", done, total))
+        _updates.put(Event(name, "progress", done, total))
 
     return execute_run(run, context, progress)
 
@@ -76,28 +83,44 @@ class LocalExecutor:
     ) -> list[RunOutcome]:
         ctx = multiprocessing.get_context("spawn")
         outcomes: list[RunOutcome] = []
-        with ctx.Manager() as manager:
-            updates = manager.Queue()
-            with ProcessPoolExecutor(
-                self.workers, mp_context=ctx, initializer=_die_with_parent
-            ) as pool:
-                pending: set[Future[RunOutcome]] = {
-                    pool.submit(_local_worker, run, context, updates) for run in runs
-                }
-                try:
-                    while pending:
-                        done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                        _drain(updates, events)
-                        for future in done:
-                            outcome = future.result()
-                            outcomes.append(outcome)
-                            events(Event(outcome.name, "ended", outcome=outcome))
-                except BaseException:
-                    for future in pending:
-                        future.cancel()
-                    raise
+        updates = ctx.Queue()
+        pool = ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=_init_worker, initargs=(updates,)
+        )
+        pending: set[Future[RunOutcome]] = {pool.submit(_local_worker, r, context) for r in runs}
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
                 _drain(updates, events)
+                for future in done:
+                    outcome = future.result()
+                    outcomes.append(outcome)
+                    events(Event(outcome.name, "ended", outcome=outcome))
+        except BaseException:
+            _interrupt(pool)
+            raise
+        pool.shutdown()
+        _drain(updates, events)
         return outcomes
+
+
+def _interrupt(pool: ProcessPoolExecutor, grace: float = 15.0) -> None:
+    """Stop a pool whose runner is being interrupted, letting each worker mark its run KILLED.
+
+    Queued runs are cancelled; running workers get SIGINT (a KeyboardInterrupt in
+    ``execute_run``, which records KILLED), ``grace`` seconds to finish that, then SIGKILL.
+    """
+    # ProcessPoolExecutor has no public handle on its workers; _processes is stable since 3.2.
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            os.kill(proc.pid, signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for proc in processes:
+        proc.join(max(deadline - time.monotonic(), 0.0))
+        if proc.is_alive():
+            proc.kill()
 
 
 def _drain(updates: Any, events: EventSink) -> None:

@@ -4,7 +4,7 @@
 RUNNING cell it finds at start is stale: left by a runner that was killed), opens or creates the
 study's experiment and parent run, skips cells whose config hash already has a FINISHED run,
 soft-deletes the FAILED, KILLED and stale RUNNING runs of the cells it reruns (so that each cell
-ends with one run), hands the rest to the executor and closes the parent run.
+ends with one run per config), hands the rest to the executor and closes the parent run.
 """
 
 from __future__ import annotations
@@ -129,14 +129,21 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
         provenance = {**git_provenance(), "study": spec.name}
         parent = _parent_run(store, experiment_id, spec, provenance)
         grouped = cell_runs(store, experiment_id)
+        by_name: dict[str, list[Run]] = {}
+        for runs in grouped.values():
+            for r in runs:
+                by_name.setdefault(r.info.run_name, []).append(r)
         todo = []
         for run in plan.runs:
-            previous = grouped.get(run.config_hash, [])
-            if cell_status(previous) == "FINISHED":
+            if cell_status(grouped.get(run.config_hash, [])) == "FINISHED":
                 result.skipped.append(run.name)
                 continue
-            for stale in previous:  # FAILED, KILLED, or RUNNING left by a killed runner
-                store.call(store.client.delete_run, stale.info.run_id)
+            # Unfinished attempts at this cell (FAILED, KILLED, or RUNNING left by a killed
+            # runner), under this config or an earlier one, make way for the new run. FINISHED
+            # runs of an earlier config stay: they are results, selected apart by their hash.
+            for stale in by_name.get(run.name, []):
+                if stale.info.status != "FINISHED":
+                    store.call(store.client.delete_run, stale.info.run_id)
             todo.append(run)
         context = TrackingContext(store.uri, experiment_id, parent, provenance)
         status = "KILLED"

@@ -1,0 +1,185 @@
+"""The study runner end to end, on a real sqlite MLflow store and real worker processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from gppo.cli import main
+
+PPO = "{rollout_steps: 64, hidden: [16, 16]}"
+DDPG = "{start_steps: 100, update_after: 50, batch_size: 16, hidden: [16, 16]}"
+GPPO_DIVERGES = (
+    "{lr: 1000000.0, rollout_steps: 64, num_inducing: 8, num_sigma_points: 2, "
+    "minibatch_size: 64, target_kl: null}"
+)
+
+
+def write_study(
+    tmp_path: Path, algorithms: str, steps: int = 512, seeds: int = 2, workers: int = 2
+) -> Path:
+    path = tmp_path / "study.yaml"
+    path.write_text(f"""\
+name: e2e
+output: {tmp_path / "out"}
+seeds: {seeds}
+algorithms:
+{algorithms}
+environments:
+  - {{id: Pendulum-v1, steps: {steps}, num_envs: 2}}
+perturbations: {{train: [nominal], evaluate: [nominal, gravity=0.5]}}
+evaluation: {{episodes: 2, every: 256, periodic_episodes: 1}}
+executor: {{kind: local, workers: {workers}}}
+""")
+    return path
+
+
+def cell_runs(tmp_path: Path) -> list:  # type: ignore[type-arg]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("e2e")
+    assert experiment is not None
+    return [
+        r
+        for r in client.search_runs([experiment.experiment_id])
+        if r.data.tags.get("gppo.role") == "cell"
+    ]
+
+
+def test_runs_every_cell_once_and_a_rerun_skips_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    study = write_study(
+        tmp_path, f"  - {{name: ppo, overrides: {PPO}}}\n  - {{name: ddpg, overrides: {DDPG}}}"
+    )
+    assert main(["run", str(study)]) == 0
+    runs = cell_runs(tmp_path)
+    assert len(runs) == 4
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    assert len({r.data.tags["gppo.config_hash"] for r in runs}) == 4
+    names = sorted(r.info.run_name for r in runs)
+    assert names == [
+        "ddpg/Pendulum-v1/nominal/seed=0",
+        "ddpg/Pendulum-v1/nominal/seed=1",
+        "ppo/Pendulum-v1/nominal/seed=0",
+        "ppo/Pendulum-v1/nominal/seed=1",
+    ]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    one = runs[0]
+    assert one.data.params["config.gamma"] == "0.99"
+    assert "final/gravity:0.5/return_mean" in one.data.metrics
+    assert client.get_metric_history(one.info.run_id, "eval/nominal/return_mean")
+    artifacts = {a.path for a in client.list_artifacts(one.info.run_id)}
+    assert {"config.json", "evaluation.csv", "checkpoint.pt", "run.log"} <= artifacts
+    capsys.readouterr()
+
+    assert main(["run", str(study)]) == 0  # nothing left to do
+    assert "4 already finished (skipped)" in capsys.readouterr().out
+    assert len(cell_runs(tmp_path)) == 4
+
+    assert main(["status", str(study)]) == 0
+    assert "4 FINISHED" in capsys.readouterr().out
+
+
+def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
+    study = write_study(
+        tmp_path,
+        f"  - {{name: ppo, overrides: {PPO}}}\n  - {{name: gppo, overrides: {GPPO_DIVERGES}}}",
+        seeds=1,
+    )
+    assert main(["run", str(study)]) == 1
+    runs = {r.data.tags["gppo.algorithm"]: r for r in cell_runs(tmp_path)}
+    assert runs["ppo"].info.status == "FINISHED"
+    assert runs["gppo"].info.status == "FAILED"
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    local = client.download_artifacts(runs["gppo"].info.run_id, "traceback.txt", str(tmp_path))
+    assert "NumericalError" in Path(local).read_text()
+
+    # Fixing the config and rerunning replaces the failed run: still one run per cell.
+    study.write_text(
+        study.read_text().replace(
+            GPPO_DIVERGES,
+            "{rollout_steps: 64, num_inducing: 8, num_sigma_points: 2, minibatch_size: 64}",
+        )
+    )
+    assert main(["run", str(study)]) == 0
+    runs_after = cell_runs(tmp_path)
+    assert Counter(r.data.tags["gppo.algorithm"] for r in runs_after) == {"ppo": 1, "gppo": 1}
+    assert {r.info.status for r in runs_after} == {"FINISHED"}
+
+
+def test_a_bad_study_file_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    study = write_study(tmp_path, "  - {name: ppo, overrides: {polcy_lr: 1}}")
+    assert main(["run", str(study)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "study.yaml:" in err and "polcy_lr" in err
+    assert not (tmp_path / "out").exists()
+
+
+def _default_sigint() -> None:
+    # A process started in the background by a shell inherits SIGINT ignored; Python then never
+    # raises KeyboardInterrupt. A user's Ctrl-C reaches a foreground runner, so restore it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _start_runner(study: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gppo.cli", "run", str(study)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        preexec_fn=_default_sigint,
+    )
+
+
+def _wait_for_running_cell(tmp_path: Path, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the runner ended before it could be interrupted"
+        db = tmp_path / "out" / "mlflow.db"
+        if db.exists():
+            try:
+                if any(r.info.status == "RUNNING" for r in cell_runs(tmp_path)):
+                    return
+            except Exception:  # the store may still be being created
+                pass
+        time.sleep(0.3)
+    raise AssertionError("no cell started running within 60 s")
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
+def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str) -> None:
+    """kill -9 (or Ctrl-C) mid-study, run again: exactly one FINISHED run per cell."""
+    study = write_study(tmp_path, f"  - {{name: ppo, overrides: {PPO}}}", steps=12000, seeds=3)
+    proc = _start_runner(study)
+    try:
+        _wait_for_running_cell(tmp_path, proc)
+        if how == "SIGKILL":
+            os.kill(proc.pid, signal.SIGKILL)  # the runner only: its workers die with it
+        else:
+            os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    if how == "SIGINT":
+        assert code == 130
+        statuses = {r.info.status for r in cell_runs(tmp_path)}
+        assert "RUNNING" not in statuses  # interrupted cells were marked KILLED
+        assert "KILLED" in statuses
+    time.sleep(0.5)  # let orphaned workers of a SIGKILLed runner die
+    assert main(["run", str(study)]) == 0
+    runs = cell_runs(tmp_path)
+    assert len(runs) == 3
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    assert len({r.data.tags["gppo.config_hash"] for r in runs}) == 3
