@@ -122,7 +122,8 @@ def test_a_bad_study_file_writes_nothing(
     assert main(["run", str(study)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert "study.yaml:" in err and "polcy_lr" in err
+    assert "study.yaml:" in err
+    assert "polcy_lr" in err
     assert not (tmp_path / "out").exists()
 
 
