@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import logging
+import os
 import sys
 import time
 from collections import deque
@@ -330,8 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gppo-study`` console script; returns the exit code."""
-    logging.getLogger("mlflow").setLevel(logging.WARNING)  # its INFO lines are setup chatter
-    logging.getLogger("alembic").setLevel(logging.WARNING)
+    # MLflow's INFO lines are database set-up chatter; its loggers are configured at import
+    # (in worker processes too), which reads this variable.
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit_:  # usage errors and --help: return the code, do not raise

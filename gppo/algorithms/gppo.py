@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from gppo.agent import ActionScaler, Agent
+from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
@@ -37,8 +37,7 @@ from gppo.algorithms.ppo import ValueScale, flatten_rollout, minibatch_indices
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop, run_iterations
-from gppo.envs.make import EnvSpec, make_vector_env, space_dims
-from gppo.envs.normalization import ObservationNormalizer
+from gppo.envs.make import EnvSpec
 from gppo.models.dspp import CovarianceKind, NumericalError
 from gppo.models.flat import clip_grad_norm, flatten_parameters
 from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
@@ -258,9 +257,8 @@ def train(
     """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
     device = torch.device(device)
     torch.manual_seed(seed)
-    envs = make_vector_env(env)
-    obs_dim, act_dim = space_dims(envs)
-    modules = build_modules(config, obs_dim, act_dim)
+    loop = EnvLoop.open(env, seed, config.normalize_obs, device)
+    modules = build_modules(config, loop.obs_dim, loop.act_dim)
     model = modules["model"]
     assert isinstance(model, GPActorCritic)
     model.to(device)
@@ -270,13 +268,10 @@ def train(
         eps=config.adam_eps,
         fused=device.type in ("cpu", "cuda"),
     )
-    normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
-    scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
     value_scale = ValueScale(config.normalize_values)
     generator = torch.Generator(device).manual_seed(seed)
     rng = np.random.default_rng(seed)
-    loop = EnvLoop(envs, normalizer, scaler, seed, device)
-    rollout = Rollout(config.rollout_steps, envs.num_envs, obs_dim, act_dim)
+    rollout = Rollout(config.rollout_steps, loop.num_envs, loop.obs_dim, loop.act_dim)
     frozen: list[Factors] = []  # the factorisations one rollout acts with
 
     def value_of(mixture: Mixture) -> Tensor:
@@ -326,13 +321,13 @@ def train(
         metrics["time/update_s"] = time.perf_counter() - t1
         return metrics
 
-    agent = Agent(make_policy(modules), normalizer, scaler, device)
+    agent = Agent(make_policy(modules), loop.normalizer, loop.scaler, device)
     try:
         returns, lengths = run_iterations(
             loop, budget, config.rollout_steps, iteration, callback, agent
         )
     finally:
-        envs.close()
+        loop.envs.close()
     return TrainResult(
         agent=agent,
         modules=modules,

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from gppo.agent import ActionScaler, Agent
+from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Minibatch, Rollout
 from gppo.algorithms.losses import explained_variance, normalise_advantages, ppo_terms_and_grads
@@ -26,8 +26,8 @@ from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
 from gppo.algorithms.rollout import EnvLoop, run_iterations
-from gppo.envs.make import EnvSpec, make_vector_env, space_dims
-from gppo.envs.normalization import ObservationNormalizer, RunningMeanStd
+from gppo.envs.make import EnvSpec
+from gppo.envs.normalization import RunningMeanStd
 from gppo.models.backprop import mlp_forward
 from gppo.models.flat import clip_grad_norm, flatten_parameters
 from gppo.models.mlp import Activation, GaussianPolicy, ValueNet, gaussian_entropy
@@ -228,9 +228,8 @@ def train(
     """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
     device = torch.device(device)
     torch.manual_seed(seed)
-    envs = make_vector_env(env)
-    obs_dim, act_dim = space_dims(envs)
-    modules = build_modules(config, obs_dim, act_dim)
+    loop = EnvLoop.open(env, seed, config.normalize_obs, device)
+    modules = build_modules(config, loop.obs_dim, loop.act_dim)
     policy, value = modules["policy"], modules["value"]
     assert isinstance(policy, GaussianPolicy) and isinstance(value, ValueNet)
     for module in modules.values():
@@ -244,14 +243,11 @@ def train(
         eps=config.adam_eps,
         fused=device.type in ("cpu", "cuda"),
     )
-    normalizer = ObservationNormalizer(obs_dim, enabled=config.normalize_obs)
-    scaler = ActionScaler(envs.single_action_space.low, envs.single_action_space.high)  # type: ignore[attr-defined]
     value_scale = ValueScale(config.normalize_values)
     generator = torch.Generator(device).manual_seed(seed)
     rng = np.random.default_rng(seed)
-    loop = EnvLoop(envs, normalizer, scaler, seed, device)
-    rollout = Rollout(config.rollout_steps, envs.num_envs, obs_dim, act_dim)
-    log_prob_const = 0.5 * math.log(2.0 * math.pi) * act_dim
+    rollout = Rollout(config.rollout_steps, loop.num_envs, loop.obs_dim, loop.act_dim)
+    log_prob_const = 0.5 * math.log(2.0 * math.pi) * loop.act_dim
     frozen: dict[str, Tensor] = {}  # what one rollout's actions need of the frozen parameters
 
     def freeze() -> None:
@@ -283,13 +279,13 @@ def train(
         metrics["time/update_s"] = time.perf_counter() - t1
         return metrics
 
-    agent = Agent(policy, normalizer, scaler, device)
+    agent = Agent(policy, loop.normalizer, loop.scaler, device)
     try:
         returns, lengths = run_iterations(
             loop, budget, config.rollout_steps, iteration, callback, agent
         )
     finally:
-        envs.close()
+        loop.envs.close()
     return TrainResult(
         agent=agent,
         modules=modules,

@@ -17,7 +17,7 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.envs.episodes import EpisodeTracker
-from gppo.envs.make import final_observations
+from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
 
 #: ``(N, obs_dim)`` normalised obs -> canonical actions ``(N, act_dim)``, their log-probs
@@ -47,10 +47,20 @@ class EnvLoop:
         self.scaler = scaler
         self.device = device
         self.num_envs = envs.num_envs
+        self.obs_dim, self.act_dim = space_dims(envs)
         self.tracker = EpisodeTracker(self.num_envs)
         self.env_steps = 0
         self.obs, _ = envs.reset(seed=seed)
         self.started = time.perf_counter()
+
+    @classmethod
+    def open(cls, env: EnvSpec, seed: int, normalize_obs: bool, device: torch.device) -> EnvLoop:
+        """Make the vector env of ``env``, its normaliser and action map, and reset it."""
+        envs = make_vector_env(env)
+        space = envs.single_action_space
+        normalizer = ObservationNormalizer(space_dims(envs)[0], enabled=normalize_obs)
+        scaler = ActionScaler(space.low, space.high)  # type: ignore[attr-defined]  # a Box
+        return cls(envs, normalizer, scaler, seed, device)
 
     def _normalised(self, raw: np.ndarray) -> Tensor:
         return torch.from_numpy(self.normalizer(raw)).to(self.device)
