@@ -6,7 +6,8 @@ alternating ours/SB3 for ``--reps`` rounds in this one process so that machine n
 Reported: env-steps/s (median over rounds) and the ratio ours/SB3, plus the env alone
 (random actions through the same vector env) as the ceiling.
 
-    python benchmarks/throughput.py [--reps 3] [--ppo-steps 16384] [--ddpg-steps 4000]
+    python benchmarks/throughput.py [--reps 3] [--ppo-steps 16384] [--ddpg-steps 5000]
+                                    [--only ppo|ddpg]
 
 Differences that remain, all of which cost *us* time: our PPO also normalises observations and
 value targets (SB3's PPO does neither without VecNormalize).
@@ -149,6 +150,7 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--ppo-steps", type=int, default=16384)
     parser.add_argument("--ddpg-steps", type=int, default=5000)
+    parser.add_argument("--only", choices=["ppo", "ddpg"], help="measure one algorithm only")
     args = parser.parse_args()
     torch.set_num_threads(1)
     pairs = {
@@ -160,6 +162,8 @@ def main() -> None:
     }
     print(f"{ENV}, one torch thread, {args.reps} alternating rounds; env-steps/s")
     for name, (ours, theirs, steps, num_envs) in pairs.items():
+        if args.only and not name.lower().startswith(args.only):
+            continue
         a, b, e = [], [], []
         for _ in range(args.reps):
             a.append(rate(ours, steps))

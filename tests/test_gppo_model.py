@@ -237,3 +237,33 @@ def test_training_that_diverges_fails_naming_the_step() -> None:
     }
     with pytest.raises(NumericalError, match=r"diverged at env step \d+"):
         train("gppo", EnvSpec("Pendulum-v1", num_envs=2), 0, Budget(256), overrides, poison)
+
+
+def test_evaluating_during_training_does_not_change_the_final_agent() -> None:
+    """Regression: the agent's factorisation cache must follow the (flat) parameters' updates.
+
+    Evaluating mid-run fills the cache; the final evaluation must still use the final
+    parameters, so it equals the evaluation of a run that was never evaluated mid-run.
+    """
+    from gppo.algorithms import Budget, Progress, train
+    from gppo.envs import EnvSpec
+    from gppo.evaluation import evaluate
+
+    env = EnvSpec("Pendulum-v1", num_envs=2)
+    overrides = {
+        "rollout_steps": 32,
+        "minibatch_size": 32,
+        "epochs": 2,
+        "num_inducing": 8,
+        "num_sigma_points": 2,
+    }
+
+    def evaluate_midway(progress: Progress) -> None:
+        assert progress.agent is not None
+        evaluate(progress.agent, env, 1, seed=5)
+
+    final = []
+    for callback in (None, evaluate_midway):
+        _, result = train("gppo", env, 0, Budget(256), overrides, callback)
+        final.append(evaluate(result.agent, env, 2, seed=7).returns)
+    np.testing.assert_array_equal(final[0], final[1])

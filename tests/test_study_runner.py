@@ -78,6 +78,8 @@ def test_runs_every_cell_once_and_a_rerun_skips_them(
     assert client.get_metric_history(one.info.run_id, "eval/nominal/return_mean")
     artifacts = {a.path for a in client.list_artifacts(one.info.run_id)}
     assert {"config.json", "evaluation.csv", "checkpoint.pt", "run.log"} <= artifacts
+    # Artifacts live in the study folder beside the sqlite store, so the folder travels whole.
+    assert len(list((tmp_path / "out" / "artifacts").rglob("checkpoint.pt"))) == 4
     capsys.readouterr()
 
     assert main(["run", str(study)]) == 0  # nothing left to do

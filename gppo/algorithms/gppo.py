@@ -273,6 +273,7 @@ def train(
     rng = np.random.default_rng(seed)
     rollout = Rollout(config.rollout_steps, loop.num_envs, loop.obs_dim, loop.act_dim)
     frozen: list[Factors] = []  # the factorisations one rollout acts with
+    acting = make_policy(modules)  # the agent's policy, whose own cache serves evaluations
 
     def value_of(mixture: Mixture) -> Tensor:
         v = mixture.sample(generator) if config.value_estimate == "sample" else mixture.moments()[0]
@@ -317,11 +318,12 @@ def train(
         if config.normalize_advantages:
             data["advantages"] = normalise_advantages(data["advantages"])
         metrics |= update(config, model, optimizer, data, rng, loop.env_steps)
+        acting.invalidate()  # the agent handed to callbacks must act with the new parameters
         metrics["time/rollout_s"] = t1 - t0
         metrics["time/update_s"] = time.perf_counter() - t1
         return metrics
 
-    agent = Agent(make_policy(modules), loop.normalizer, loop.scaler, device)
+    agent = Agent(acting, loop.normalizer, loop.scaler, device)
     try:
         returns, lengths = run_iterations(
             loop, budget, config.rollout_steps, iteration, callback, agent

@@ -252,20 +252,28 @@ class GPActorCritic(nn.Module):
 class GPPolicy(nn.Module):
     """The acting side of a :class:`GPActorCritic`, for :class:`gppo.agent.Agent`.
 
-    Caches the factorisations while the parameters are unchanged (tracked by their version
-    counters), so evaluation steps cost a few small matrix products.
+    Caches the factorisations while the parameters are unchanged, so evaluation steps cost a
+    few small matrix products. Unchanged means: :meth:`invalidate` was not called and no
+    parameter's version counter moved. The training loop must call :meth:`invalidate` after
+    each update: parameters stored as views of one flat tensor (``gppo.models.flat``) are
+    updated through that tensor, and their own version counters do not move.
     """
 
     def __init__(self, model: GPActorCritic) -> None:
         super().__init__()
         self.model = model
-        self._cache: tuple[int, Factors] | None = None
+        self._generation = 0
+        self._cache: tuple[tuple[int, int], Factors] | None = None
+
+    def invalidate(self) -> None:
+        """Forget the cached factorisations (the parameters have changed)."""
+        self._generation += 1
 
     def factors(self) -> Factors:
-        version = sum(p._version for p in self.model.parameters())
-        if self._cache is None or self._cache[0] != version:
+        key = (self._generation, sum(p._version for p in self.model.parameters()))
+        if self._cache is None or self._cache[0] != key:
             with torch.no_grad():
-                self._cache = (version, self.model.factorise())
+                self._cache = (key, self.model.factorise())
         return self._cache[1]
 
     @torch.no_grad()

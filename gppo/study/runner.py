@@ -125,7 +125,10 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     result = StudyResult()
     with study_lock(Path(spec.output)):
         store = Store(spec.tracking_uri)
-        experiment_id = store.experiment(spec.name)
+        # The default sqlite store keeps artifacts beside it, so a study folder is complete and
+        # can be copied (MLflow alone would write them to ./mlruns wherever the runner runs).
+        artifacts = None if spec.tracking else (Path(spec.output).resolve() / "artifacts").as_uri()
+        experiment_id = store.experiment(spec.name, artifacts)
         provenance = {**git_provenance(), "study": spec.name}
         parent = _parent_run(store, experiment_id, spec, provenance)
         grouped = cell_runs(store, experiment_id)

@@ -67,13 +67,18 @@ class Store:
                 time.sleep(delay * (0.5 + random.random()))
                 delay = min(delay * 2, 2.0)
 
-    def experiment(self, name: str) -> str:
-        """The id of the experiment called ``name``, created if absent (safe under races)."""
+    def experiment(self, name: str, artifact_location: str | None = None) -> str:
+        """The id of the experiment called ``name``, created if absent (safe under races).
+
+        ``artifact_location`` applies when it is created; ``None`` lets the store decide (a
+        tracking server's artifact root; for a sqlite file MLflow would pick ``./mlruns`` in
+        the working directory, so the runner passes a folder of the study's own).
+        """
         found = self.call(self.client.get_experiment_by_name, name)
         if found is not None:
             return str(found.experiment_id)
         try:
-            return str(self.call(self.client.create_experiment, name))
+            return str(self.call(self.client.create_experiment, name, artifact_location))
         except MlflowException:  # another process created it first
             found = self.call(self.client.get_experiment_by_name, name)
             if found is None:
