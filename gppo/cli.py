@@ -241,7 +241,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec, plan = _load(args.study)
     workers = args.workers or getattr(spec.executor, "workers", None)
     executor = (
-        RayExecutor(spec.executor.address)
+        RayExecutor(spec.executor.address, spec.executor.resources)
         if spec.executor.kind == "ray"
         else LocalExecutor(workers)
     )

@@ -13,7 +13,7 @@ import queue
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -134,13 +134,21 @@ def _drain(updates: Any, events: EventSink) -> None:
 class RayExecutor:
     """Each run as a Ray task on an existing cluster (``ray start --head``, or a real one).
 
-    Tasks ask for one CPU each; the cluster decides where they run. Progress within a run is not
+    Tasks ask for one CPU each unless the study's ``resources`` say otherwise; the cluster
+    decides where they run. Progress within a run is not
     streamed back (only starts and ends): the MLflow store holds the curves.
     """
 
-    def __init__(self, address: str, num_cpus_per_run: float = 1.0) -> None:
+    def __init__(self, address: str, resources: Mapping[str, float] | None = None) -> None:
         self.address = address
-        self.num_cpus_per_run = num_cpus_per_run
+        # Ray's own keywords go to ray.remote as they are; any other name is a custom resource.
+        requested = dict(resources or {})
+        self.options: dict[str, Any] = {"num_cpus": requested.pop("num_cpus", 1.0)}
+        for key in ("num_gpus", "memory"):
+            if key in requested:
+                self.options[key] = requested.pop(key)
+        if requested:
+            self.options["resources"] = requested
 
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
@@ -148,7 +156,7 @@ class RayExecutor:
         import ray  # imported here: only users of this executor need Ray installed
 
         ray.init(address=self.address, ignore_reinit_error=True, log_to_driver=False)
-        task = ray.remote(num_cpus=self.num_cpus_per_run)(execute_run)
+        task = ray.remote(**self.options)(execute_run)
         refs = {task.remote(run, context): run for run in runs}
         for run in runs:
             events(Event(run.name, "started"))

@@ -125,9 +125,11 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     result = StudyResult()
     with study_lock(Path(spec.output)):
         store = Store(spec.tracking_uri)
-        # The default sqlite store keeps artifacts beside it, so a study folder is complete and
-        # can be copied (MLflow alone would write them to ./mlruns wherever the runner runs).
-        artifacts = None if spec.tracking else (Path(spec.output).resolve() / "artifacts").as_uri()
+        # A sqlite store keeps artifacts in the study folder, so the folder is complete and can
+        # be copied (MLflow alone would write them to ./mlruns wherever the runner runs). A
+        # tracking server keeps them wherever its artifact root says.
+        local_store = spec.tracking_uri.startswith("sqlite:")
+        artifacts = (Path(spec.output).resolve() / "artifacts").as_uri() if local_store else None
         experiment_id = store.experiment(spec.name, artifacts)
         provenance = {**git_provenance(), "study": spec.name}
         parent = _parent_run(store, experiment_id, spec, provenance)

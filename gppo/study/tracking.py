@@ -142,9 +142,18 @@ class MetricBuffer:
         self.pending: list[Metric] = []
         self.last_flush = time.monotonic()
         self.logged = 0
+        self._last: dict[str, tuple[int, int]] = {}  # key -> (step, timestamp) last added
 
     def add(self, key: str, value: float, step: int) -> None:
-        self.pending.append(Metric(key, float(value), int(time.time() * 1000), int(step)))
+        """Queue one point. MLflow keeps one point per (key, timestamp, step, value): episodes
+        that end at the same env step with equal returns would collapse into one, so a repeated
+        (key, step) gets a later timestamp, a millisecond at a time."""
+        stamp = int(time.time() * 1000)
+        last_step, last_stamp = self._last.get(key, (-1, -1))
+        if last_step == step and stamp <= last_stamp:
+            stamp = last_stamp + 1
+        self._last[key] = (step, stamp)
+        self.pending.append(Metric(key, float(value), stamp, int(step)))
         if (
             len(self.pending) >= self.max_items
             or time.monotonic() - self.last_flush >= self.max_seconds

@@ -1,0 +1,670 @@
+"""The study runner against real services: an MLflow tracking server, four local workers on one
+sqlite store, and a local Ray head (issue 4: "Both are tested for real", "a test runs a study
+against a real ``mlflow server`` started on localhost", "a test with 4 workers checks the
+counts").
+
+Nothing is mocked. Each service is started by a fixture in its own session (``setsid``) and torn
+down by killing that session's processes only, so a Ray cluster or MLflow server that someone
+else runs on the machine is left alone (``ray stop --force`` would kill every Ray process of the
+user). Budgets are tiny (Pendulum-v1, a few hundred steps) so that each test takes seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.error
+import urllib.request
+from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mlflow
+import pytest
+import yaml
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+
+from gppo.algorithms import Budget, Progress, train
+from gppo.cli import main
+from gppo.study.plan import Plan, RunSpec, expand
+from gppo.study.spec import load_study
+
+#: Tiny hyperparameters (as in tests/conftest.py): one run takes about a second.
+PPO_TINY: dict[str, Any] = {
+    "rollout_steps": 64,
+    "minibatch_size": 64,
+    "epochs": 2,
+    "hidden": [16, 16],
+}
+DDPG_TINY: dict[str, Any] = {
+    "start_steps": 200,
+    "update_after": 100,
+    "update_every": 50,
+    "batch_size": 32,
+    "hidden": [32, 32],
+    "report_every": 100,
+}
+ARTIFACTS = {"config.json", "evaluation.csv", "checkpoint.pt", "run.log"}
+#: The console scripts of this interpreter's environment (the venv's ``mlflow`` and ``ray``).
+BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+#: Seconds a service may take to answer after it is started (mlflow server: ~5-9 s here).
+STARTUP_S = 45.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    """A TCP port that is free on 127.0.0.1 right now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def kill_session(leader: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:
+    """Stop ``leader`` (started with ``start_new_session=True``) and every process of its session.
+
+    SIGTERM first, then SIGKILL for whatever is left after ``grace_s``. A session, not a process
+    group: Ray's workers run in process groups of their own, but stay in the session.
+    """
+    sid = leader.pid
+    if leader.poll() is None:
+        os.killpg(sid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            leader.wait(grace_s)
+    for pid in session_members(sid):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    if leader.poll() is None:
+        leader.wait(10)
+
+
+def session_members(sid: int) -> list[int]:
+    """The live processes of session ``sid``, from ``/proc/<pid>/stat`` (field 6)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # the process ended while we looked
+            continue
+        # After the command name: state ppid pgrp session ...; zombies need no signal.
+        if int(fields[3]) == sid and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+def log_tail(path: Path, lines: int = 40) -> str:
+    return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+
+
+def write_study(path: Path, **sections: Any) -> Path:
+    """Write a study file from ``sections`` (YAML data, as a researcher would write it)."""
+    path.write_text(yaml.safe_dump(sections, sort_keys=False))
+    return path
+
+
+def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    """``gppo-study`` in-process: the exit code and everything it printed."""
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out + captured.err
+
+
+def git_head() -> str:
+    """The checkout's commit, or ``unknown`` outside a git checkout (as the runner tags it)."""
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def study_runs(client: MlflowClient, name: str) -> tuple[Run, dict[str, list[Run]]]:
+    """The study's one parent run, and its child runs grouped by config hash."""
+    experiment = client.get_experiment_by_name(name)
+    assert experiment is not None, f"no MLflow experiment named {name!r}"
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    parents = [r for r in runs if r.data.tags.get("gppo.role") == "study"]
+    assert len(parents) == 1, f"expected one parent run, found {len(parents)}"
+    cells: dict[str, list[Run]] = {}
+    for run in runs:
+        if run.data.tags.get("gppo.role") == "cell":
+            cells.setdefault(run.data.tags["gppo.config_hash"], []).append(run)
+    return parents[0], cells
+
+
+def one_finished_run_per_cell(plan: Plan, cells: Mapping[str, list[Run]]) -> dict[str, Run]:
+    """Check that every grid cell has exactly one run, FINISHED; return them by run name."""
+    assert set(cells) == set(plan.hashes), "the store's cells are not the plan's"
+    out = {}
+    for spec in plan.runs:
+        runs = cells[spec.config_hash]
+        assert [r.info.status for r in runs] == ["FINISHED"], f"{spec.name}: {runs}"
+        out[spec.name] = runs[0]
+    return out
+
+
+def history(client: MlflowClient, run: Run, key: str) -> list[tuple[int, float]]:
+    """``(step, value)`` of every point of a metric, in step order."""
+    points = client.get_metric_history(run.info.run_id, key)
+    return sorted((m.step, m.value) for m in points)
+
+
+def artifact_text(client: MlflowClient, run: Run, path: str, into: Path) -> str:
+    """The text of one of ``run``'s artifacts, downloaded into the folder ``into``."""
+    into.mkdir(parents=True, exist_ok=True)
+    return Path(client.download_artifacts(run.info.run_id, path, str(into))).read_text()
+
+
+def check_cell_identity(run: Run, spec: RunSpec, parent: Run) -> None:
+    """A child run's name, parent, identifying tags and params are those of its grid cell."""
+    tags, params = run.data.tags, run.data.params
+    assert run.info.run_name == spec.name
+    assert tags["mlflow.parentRunId"] == parent.info.run_id
+    assert tags["gppo.algorithm"] == spec.algorithm
+    assert tags["gppo.env"] == spec.env_id
+    assert tags["gppo.perturbation"] == spec.perturbation
+    assert tags["gppo.seed"] == str(spec.seed)
+    assert tags["gppo.git_commit"] == git_head()
+    assert tags["gppo.git_dirty"] in ("True", "False", "unknown")
+    assert tags["gppo.config_hash"] == spec.config_hash
+    assert tags["gppo.version.mlflow"] == mlflow.__version__
+    assert params["seed"] == str(spec.seed)
+    assert params["env.id"] == spec.env_id
+    assert params["budget.amount"] == str(spec.budget_amount)
+    assert params["budget.unit"] == spec.budget_unit
+    assert {f"config.{field}" for field in spec.config} <= set(params), "config not flattened"
+    overrides = PPO_TINY if spec.algorithm == "ppo" else DDPG_TINY
+    for key in ("batch_size", "rollout_steps", "start_steps"):
+        if key in overrides:
+            assert params[f"config.{key}"] == str(overrides[key])
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. A real MLflow tracking server
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MlflowServer:
+    url: str
+    artifacts: Path
+
+
+@pytest.fixture
+def mlflow_server(tmp_path: Path) -> Iterator[MlflowServer]:
+    """``mlflow server`` on a free localhost port, with a sqlite backend and proxied artifacts
+    (clients upload over HTTP, as they would to a remote server), in ``tmp_path/server``."""
+    root = tmp_path / "server"
+    root.mkdir()
+    port = free_port()
+    artifacts = root / "artifacts"
+    log = root / "server.log"
+    # The job runner (huey consumers for MLflow's server-side jobs) is not needed and costs a
+    # few seconds of start-up and eight more processes on a 2-core machine.
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [
+                str(BIN / "mlflow"),
+                "server",
+                "--backend-store-uri",
+                f"sqlite:///{root / 'server.db'}",
+                "--serve-artifacts",
+                "--artifacts-destination",
+                str(artifacts),
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--workers",
+                "1",
+            ],
+            cwd=root,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"mlflow server exited with {proc.returncode}:\n{log_tail(log)}")
+            try:
+                with urllib.request.urlopen(f"{url}/health", timeout=2) as response:
+                    if response.status == 200:
+                        break
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"mlflow server not healthy after {STARTUP_S:.0f}s:\n{log_tail(log)}")
+            time.sleep(0.25)
+        yield MlflowServer(url, artifacts)
+    finally:
+        kill_session(proc)
+
+
+def test_a_study_tracked_by_an_mlflow_server(
+    mlflow_server: MlflowServer,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every cell ends as one FINISHED child run on the server, with its tags, params, curves,
+    final metrics and artifacts; the artifacts went through the server to its storage."""
+    monkeypatch.chdir(tmp_path)  # nothing may land in the working directory either
+    study = write_study(
+        tmp_path / "study.yaml",
+        name="served",
+        tracking=mlflow_server.url,
+        output=str(tmp_path / "out"),
+        seeds=[3],
+        algorithms=[
+            {"name": "ppo", "overrides": PPO_TINY},
+            {"name": "ddpg", "overrides": DDPG_TINY},
+        ],
+        environments=[{"id": "Pendulum-v1", "steps": 512, "num_envs": 2}],
+        perturbations={"train": ["nominal"], "evaluate": ["nominal", "gravity=0.5"]},
+        evaluation={"episodes": 2},
+        executor={"kind": "local", "workers": 2},
+    )
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 0, printed
+
+    plan = expand(load_study(study))
+    client = MlflowClient(mlflow_server.url)
+    parent, cells = study_runs(client, "served")
+    assert parent.info.status == "FINISHED"
+    assert parent.data.tags["gppo.git_commit"] == git_head()
+    runs = one_finished_run_per_cell(plan, cells)
+    for spec in plan.runs:
+        run = runs[spec.name]
+        check_cell_identity(run, spec, parent)
+        returns = history(client, run, "train/episode_return")
+        assert returns, f"{spec.name}: no training curve"
+        # 512 steps on 2 envs: one 200-step episode on each.
+        assert run.data.metrics["train/total_episodes"] == 2
+        for variant in ("nominal", "gravity:0.5"):
+            assert -2000 < run.data.metrics[f"final/{variant}/return_mean"] <= 0
+        artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+        assert artifacts >= ARTIFACTS, f"{spec.name}: artifacts {sorted(artifacts)}"
+        downloads = tmp_path / "downloads" / run.info.run_id
+        config = json.loads(artifact_text(client, run, "config.json", downloads))
+        assert config == json.loads(json.dumps(spec.to_dict()))
+        csv_rows = artifact_text(client, run, "evaluation.csv", downloads).splitlines()
+        assert len(csv_rows) == 1 + 2 * 2  # header, 2 episodes x 2 variants
+    # Proxied: the files are in the server's storage, not in the client's working directory.
+    assert len(list(mlflow_server.artifacts.rglob("checkpoint.pt"))) == len(plan.runs)
+    assert not (tmp_path / "mlruns").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Four local workers on one sqlite store
+# ---------------------------------------------------------------------------------------------
+
+#: Runs ``gppo-study`` with every run's MetricBuffer flushing after 3 metrics instead of 900, so
+#: that four workers hit the one sqlite file with dozens of small writes at once, not one each.
+#: The patch reaches the workers because multiprocessing's spawn start method imports the
+#: parent's main script in each child (as ``__mp_main__``) before it unpickles the task. Each
+#: flush appends a line to FLUSH_LOG, so the test can tell the patch took effect.
+CONTENTION_RUNNER = """\
+import os
+import sys
+
+from gppo.study import cell, tracking
+
+FLUSH_LOG = os.environ["GPPO_TEST_FLUSH_LOG"]
+
+
+class SmallBatches(tracking.MetricBuffer):
+    def __init__(self, store, run_id):
+        super().__init__(store, run_id, max_items=3, max_seconds=3600.0)
+
+    def flush(self):
+        count = len(self.pending)
+        super().flush()
+        if count:
+            with open(FLUSH_LOG, "a") as log:
+                log.write(f"{os.getpid()} {count}\\n")
+
+
+cell.MetricBuffer = SmallBatches
+
+if __name__ == "__main__":
+    from gppo.cli import main
+
+    sys.exit(main(sys.argv[1:]))
+"""
+
+
+@dataclass(frozen=True)
+class FourWorkerStudy:
+    plan: Plan
+    client: MlflowClient
+    parent: Run
+    runs: dict[str, Run]
+    output: Path
+    flushes: list[tuple[int, int]]  # (worker pid, metrics in the batch)
+
+
+@pytest.fixture(scope="module")
+def four_worker_study(tmp_path_factory: pytest.TempPathFactory) -> FourWorkerStudy:
+    """A 4-cell study (PPO and DDPG x 2 seeds, periodic evaluation on) run by 4 local workers
+    into the study's default sqlite store, by the real ``gppo-study`` in a subprocess."""
+    root = tmp_path_factory.mktemp("four_workers")
+    study = write_study(
+        root / "study.yaml",
+        name="contended",
+        output=str(root / "out"),
+        seeds=2,
+        algorithms=[
+            {"name": "ppo", "overrides": PPO_TINY},
+            {"name": "ddpg", "overrides": DDPG_TINY},
+        ],
+        # 512 steps on each of 2 envs: 4 episodes, 8 PPO updates, ~11 DDPG reports.
+        environments=[{"id": "Pendulum-v1", "steps": 1024, "num_envs": 2}],
+        perturbations={"train": ["nominal"], "evaluate": ["nominal", "gravity=0.5"]},
+        evaluation={"episodes": 2, "every": 256, "periodic_episodes": 1},
+        executor={"kind": "local", "workers": 4},
+    )
+    runner = root / "contention_runner.py"
+    runner.write_text(CONTENTION_RUNNER)
+    flush_log = root / "flushes.txt"
+    done = subprocess.run(
+        [sys.executable, str(runner), "run", str(study)],
+        cwd=root,
+        env={**os.environ, "GPPO_TEST_FLUSH_LOG": str(flush_log)},
+        capture_output=True,
+        text=True,
+        timeout=55,  # inside the 60 s per-test limit (tests/conftest.py), so its output shows
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    plan = expand(load_study(study))
+    client = MlflowClient(f"sqlite:///{root / 'out' / 'mlflow.db'}")
+    parent, cells = study_runs(client, "contended")
+    runs = one_finished_run_per_cell(plan, cells)
+    flushes = [
+        (int(pid), int(n))
+        for pid, n in (line.split() for line in flush_log.read_text().split("\n") if line)
+    ]
+    return FourWorkerStudy(plan, client, parent, runs, root / "out", flushes)
+
+
+def direct_reports(spec: RunSpec) -> tuple[list[Progress], int]:
+    """The engine's own reports for ``spec`` (called directly, no tracking), and its episodes.
+
+    Report times and episode counts depend on the budget and episode lengths only (Pendulum's
+    episodes always last 200 steps), not on the random numbers.
+    """
+    reports: list[Progress] = []
+    _, result = train(
+        spec.algorithm,
+        spec.env_spec(),
+        spec.seed,
+        Budget(spec.budget_amount, spec.budget_unit),
+        spec.config,
+        reports.append,
+    )
+    return reports, result.episodes
+
+
+def test_four_workers_on_one_sqlite_store_lose_no_metric(
+    four_worker_study: FourWorkerStudy,
+) -> None:
+    """Every episode, every progress report and every periodic evaluation is in the store."""
+    study = four_worker_study
+    assert study.parent.info.status == "FINISHED"
+    # The contention was real: the runs wrote at the same time, in many small batches each
+    # (a worker that finishes its run early may take a second one, hence "at least 3").
+    per_worker = Counter(pid for pid, _ in study.flushes)
+    assert len(per_worker) >= 3, f"flushes by worker process: {per_worker}"
+    assert min(per_worker.values()) >= 10, f"flushes by worker process: {per_worker}"
+    assert max_concurrent(study.runs.values()) >= 3
+    for spec in study.plan.runs:
+        run = study.runs[spec.name]
+        check_cell_identity(run, spec, study.parent)
+        reports, episodes = direct_reports(spec)
+        assert run.data.metrics["train/total_episodes"] == episodes
+        returns = history(study.client, run, "train/episode_return")
+        assert len(returns) == episodes, f"{spec.name}: {len(returns)} of {episodes} returns"
+        assert sorted(step for step, _ in returns) == sorted(
+            step for report in reports for step in report.episode_steps
+        )
+        counts = history(study.client, run, "train/episodes")
+        steps = [step for step, _ in counts]
+        assert steps == [report.env_steps for report in reports], spec.name
+        assert all(a < b for a, b in itertools.pairwise(steps)), spec.name
+        assert [value for _, value in counts] == [report.episodes for report in reports]
+        expected_evals = periodic_evaluation_steps(reports, every=256)
+        assert len(expected_evals) >= 2, spec.name
+        for variant in ("nominal", "gravity:0.5"):
+            evals = history(study.client, run, f"eval/{variant}/return_mean")
+            assert [step for step, _ in evals] == expected_evals, f"{spec.name} {variant}"
+
+
+def max_concurrent(runs: Iterable[Run]) -> int:
+    """The most runs that were RUNNING at once, from their MLflow start and end times."""
+    edges = sorted(
+        edge for r in runs for edge in ((r.info.start_time, 1), (r.info.end_time or 0, -1))
+    )
+    level = peak = 0
+    for _, change in edges:  # an end sorts before a start at the same millisecond
+        level += change
+        peak = max(peak, level)
+    return peak
+
+
+def periodic_evaluation_steps(reports: list[Progress], every: int) -> list[int]:
+    """The report steps at which a periodic evaluation is due: the first report at or after
+    ``every`` steps, then the first at least ``every`` steps after the previous evaluation."""
+    due, steps = every, []
+    for report in reports:
+        if report.env_steps >= due:
+            steps.append(report.env_steps)
+            due = report.env_steps + every
+    return steps
+
+
+def test_episodes_that_end_together_are_all_recorded(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each finished episode is one point of ``train/episode_length``, even when the parallel
+    envs finish theirs at the same env step with the same length (Pendulum-v1's episodes all
+    last 200 steps, so PPO's 2 envs end theirs together)."""
+    monkeypatch.chdir(tmp_path)
+    study = write_study(
+        tmp_path / "study.yaml",
+        name="together",
+        output=str(tmp_path / "out"),
+        seeds=[0],
+        algorithms=[{"name": "ppo", "overrides": PPO_TINY}],
+        environments=[{"id": "Pendulum-v1", "steps": 1024, "num_envs": 2}],
+        evaluation={"episodes": 1},
+        executor={"kind": "local", "workers": 1},
+    )
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 0, printed
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    _, cells = study_runs(client, "together")
+    (run,) = (runs[0] for runs in cells.values())
+    episodes = int(run.data.metrics["train/total_episodes"])
+    assert episodes == 4
+    assert len(history(client, run, "train/episode_return")) == episodes
+    lengths = history(client, run, "train/episode_length")
+    assert len(lengths) == episodes, f"{len(lengths)} of {episodes} episode lengths: {lengths}"
+
+
+def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
+    four_worker_study: FourWorkerStudy,
+) -> None:
+    """With the default store (sqlite in the study's folder), the study is self-contained: the
+    artifacts lie in the output folder too, not in the runner's working directory."""
+    study = four_worker_study
+    output = study.output.resolve()
+    for name, run in study.runs.items():
+        location = Path(run.info.artifact_uri.removeprefix("file://"))
+        assert location.is_relative_to(output), f"{name}: artifacts in {location}"
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. The Ray executor on a real local Ray head
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RayHead:
+    address: str
+    num_cpus: int
+
+
+@pytest.fixture(scope="module")
+def ray_head() -> Iterator[RayHead]:
+    """``ray start --head --block`` on free localhost ports with 2 CPUs, torn down afterwards.
+
+    Ray 2.61 starts clusters with token authentication on: a head refuses to start without a
+    token (``ray get-auth-token --generate`` would write one to ``~/.ray``). The fixture makes
+    a token of its own and hands it to the head (and so to its workers) and to this process,
+    the driver, through ``RAY_AUTH_TOKEN``; nothing outside the test is touched.
+    """
+    # Unix socket paths (<temp>/session_<date>_<pid>/sockets/plasma_store) must stay under
+    # 108 bytes, so the temp dir is a short one in /tmp rather than pytest's tmp_path.
+    temp = Path(tempfile.mkdtemp(prefix="gppo-ray-", dir="/tmp"))
+    port, client_port = free_port(), free_port()
+    token = secrets.token_hex(32)
+    env = {**os.environ, "RAY_AUTH_TOKEN": token, "RAY_USAGE_STATS_ENABLED": "0"}
+    log = temp / "head.log"
+    num_cpus = 2
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [
+                str(BIN / "ray"),
+                "start",
+                "--head",
+                "--block",
+                f"--port={port}",
+                "--node-ip-address=127.0.0.1",
+                f"--ray-client-server-port={client_port}",
+                f"--num-cpus={num_cpus}",
+                "--include-dashboard=false",
+                "--disable-usage-stats",
+                f"--temp-dir={temp}",
+            ],
+            cwd=temp,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        while "Ray runtime started" not in log.read_text(errors="replace"):
+            if proc.poll() is not None:
+                pytest.fail(f"ray start exited with {proc.returncode}:\n{log_tail(log)}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"Ray head not up after {STARTUP_S:.0f}s:\n{log_tail(log)}")
+            time.sleep(0.25)
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setenv("RAY_AUTH_TOKEN", token)
+            patch.setenv("RAY_USAGE_STATS_ENABLED", "0")
+            yield RayHead(f"127.0.0.1:{port}", num_cpus)
+    finally:
+        import ray
+
+        ray.shutdown()  # the runner connected this process to the head as a driver
+        kill_session(proc)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def ray_study(root: Path, name: str, executor: dict[str, Any]) -> Path:
+    """A two-run PPO study (seeds 0, 1) for the Ray executor; its sqlite store is in ``root``."""
+    return write_study(
+        root / "study.yaml",
+        name=name,
+        output=str(root / "out"),
+        seeds=2,
+        algorithms=[{"name": "ppo", "overrides": PPO_TINY}],
+        environments=[{"id": "Pendulum-v1", "steps": 1024, "num_envs": 2}],
+        perturbations={"train": ["nominal"], "evaluate": ["nominal", "gravity=0.5"]},
+        evaluation={"episodes": 2, "every": 512, "periodic_episodes": 1},
+        executor=executor,
+    )
+
+
+def test_a_study_on_a_ray_cluster(
+    ray_head: RayHead,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Both runs execute as Ray tasks on the cluster and end FINISHED in the sqlite store."""
+    monkeypatch.chdir(tmp_path)
+    study = ray_study(tmp_path, "on-ray", {"kind": "ray", "address": ray_head.address})
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 0, printed
+
+    plan = expand(load_study(study))
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    parent, cells = study_runs(client, "on-ray")
+    assert parent.info.status == "FINISHED"
+    runs = one_finished_run_per_cell(plan, cells)
+    assert len(runs) == 2
+    for spec in plan.runs:
+        run = runs[spec.name]
+        check_cell_identity(run, spec, parent)
+        assert len(history(client, run, "train/episode_return")) == 4
+        assert "final/gravity:0.5/return_mean" in run.data.metrics
+        assert {a.path for a in client.list_artifacts(run.info.run_id)} >= ARTIFACTS
+    # The runner drove this very cluster (Ray may spell the head's host as its node IP).
+    import ray
+
+    assert ray.is_initialized()
+    gcs = ray.get_runtime_context().gcs_address
+    assert gcs.rpartition(":")[2] == ray_head.address.rpartition(":")[2], gcs
+    assert ray.cluster_resources().get("CPU") == ray_head.num_cpus
+
+
+def test_ray_executor_requests_the_resources_the_study_asks_for(
+    ray_head: RayHead,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``executor.resources: {num_cpus: 2}`` on a 2-CPU cluster: one run at a time, so the two
+    runs' MLflow lifetimes do not overlap (with the default of one CPU each they would)."""
+    monkeypatch.chdir(tmp_path)
+    study = ray_study(
+        tmp_path,
+        "ray-resources",
+        {"kind": "ray", "address": ray_head.address, "resources": {"num_cpus": ray_head.num_cpus}},
+    )
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 0, printed
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    _, cells = study_runs(client, "ray-resources")
+    spans = sorted((r.info.start_time, r.info.end_time) for runs in cells.values() for r in runs)
+    assert len(spans) == 2
+    assert None not in spans[0]
+    (_, first_end), (second_start, _) = spans
+    overlap_s = (first_end - second_start) / 1000
+    assert overlap_s <= 0, (
+        f"the runs overlapped by {overlap_s:.1f}s, though each asked for all CPUs"
+    )
