@@ -27,7 +27,14 @@ from gppo.checkpoint import save_checkpoint
 from gppo.envs import EnvSpec, parse_perturbation
 from gppo.evaluation import EvalResult, evaluate
 from gppo.study.plan import RunSpec
-from gppo.study.tracking import TAG_PREFIX, MetricBuffer, RunTracker, Store, metric_key
+from gppo.study.tracking import (
+    TAG_PREFIX,
+    MetricBuffer,
+    RunTracker,
+    Store,
+    metric_key,
+    shared_store,
+)
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +157,7 @@ def execute_run(
     unit, for the runner's live display.
     """
     started = time.perf_counter()
-    store = Store(context.uri)
+    store = shared_store(context.uri)
     mlflow_run = store.call(
         store.client.create_run,
         context.experiment_id,
@@ -159,6 +166,7 @@ def execute_run(
     )
     run_id = mlflow_run.info.run_id
     handler, log_buffer = _capture_logs()
+    buffer: MetricBuffer | None = None
     try:
         spec = run.to_dict()
         store.log_batch(
@@ -204,7 +212,7 @@ def execute_run(
                 buffer.add(metric_key("final", text, stat), value, result.env_steps)
         buffer.add("train/env_steps", result.env_steps, result.env_steps)
         buffer.add("train/total_episodes", result.episodes, result.env_steps)
-        buffer.flush()
+        buffer.close()
         store.call(store.client.log_text, run_id, _evaluation_csv(results), "evaluation.csv")
         with tempfile.TemporaryDirectory() as tmp:
             path = save_checkpoint(
@@ -213,13 +221,16 @@ def execute_run(
             store.call(store.client.log_artifact, run_id, str(path))
         status, error = "FINISHED", None
     except KeyboardInterrupt:
+        _close_quietly(buffer)
         _finish(store, run_id, "KILLED", handler, log_buffer, None)
         raise
     except Exception as err:  # any failure of this one run: record it, let the others go on
         error = f"{type(err).__name__}: {err}"
         log.error("run %s failed: %s", run.name, error)
         status = "FAILED"
-        _finish(store, run_id, status, handler, log_buffer, traceback.format_exc())
+        tb = traceback.format_exc()
+        _close_quietly(buffer)
+        _finish(store, run_id, status, handler, log_buffer, tb)
         return RunOutcome(
             run.name, run.config_hash, status, run_id, time.perf_counter() - started, error
         )
@@ -227,6 +238,16 @@ def execute_run(
     return RunOutcome(
         run.name, run.config_hash, status, run_id, time.perf_counter() - started, error
     )
+
+
+def _close_quietly(buffer: MetricBuffer | None) -> None:
+    """Write what a failed or killed run had logged so far; the run's failure is what counts."""
+    if buffer is None:
+        return
+    try:
+        buffer.close()
+    except Exception:
+        log.exception("could not write the last metrics of a failed run")
 
 
 def _capture_logs() -> tuple[logging.Handler, io.StringIO]:

@@ -9,8 +9,10 @@ never dropped. Metrics are batched: a single ``log_metric`` costs ~24 ms on sqli
 from __future__ import annotations
 
 import logging
+import queue
 import random
 import re
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
@@ -127,11 +129,25 @@ class Store:
             tag_list = tag_list[MAX_TAGS:]
 
 
-class MetricBuffer:
-    """Collects metrics for one run and writes them in batches.
+_STORES: dict[str, Store] = {}
 
-    A flush happens when ``max_items`` are waiting or ``max_seconds`` have passed since the last
-    one, and always on :meth:`flush`.
+
+def shared_store(uri: str) -> Store:
+    """One :class:`Store` per URI and process: opening an MLflow sqlite store checks its schema,
+    which costs about a second, so a worker pays it once, not once per run."""
+    if uri not in _STORES:
+        _STORES[uri] = Store(uri)
+    return _STORES[uri]
+
+
+class MetricBuffer:
+    """Collects metrics for one run and writes them in batches, off the training thread.
+
+    A batch is handed to a writer thread when ``max_items`` are waiting or ``max_seconds`` have
+    passed since the last one, so training does not wait for sqlite; the writer retries a
+    locked store (:meth:`Store.call`). :meth:`close` hands over the rest and waits until every
+    point is written, re-raising a write that failed for good: metrics are delayed, never lost
+    without the run failing.
     """
 
     def __init__(
@@ -143,6 +159,9 @@ class MetricBuffer:
         self.last_flush = time.monotonic()
         self.logged = 0
         self._last: dict[str, tuple[int, int]] = {}  # key -> (step, timestamp) last added
+        self._batches: queue.Queue[list[Metric] | None] = queue.Queue()
+        self._error: BaseException | None = None
+        self._writer: threading.Thread | None = None
 
     def add(self, key: str, value: float, step: int) -> None:
         """Queue one point. MLflow keeps one point per (key, timestamp, step, value): episodes
@@ -161,11 +180,37 @@ class MetricBuffer:
             self.flush()
 
     def flush(self) -> None:
+        """Hand the waiting points to the writer thread (started on first use)."""
+        if self._error is not None:
+            raise self._error
         if self.pending:
-            self.store.log_batch(self.run_id, self.pending)
+            if self._writer is None:
+                self._writer = threading.Thread(
+                    target=self._write, daemon=True, name=f"mlflow-writer-{self.run_id[:8]}"
+                )
+                self._writer.start()
+            self._batches.put(self.pending)
             self.logged += len(self.pending)
             self.pending = []
         self.last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Write everything still waiting and wait for the writer to finish."""
+        self.flush()
+        if self._writer is not None:
+            self._batches.put(None)
+            self._writer.join()
+            self._writer = None
+        if self._error is not None:
+            raise self._error
+
+    def _write(self) -> None:
+        while (batch := self._batches.get()) is not None:
+            if self._error is None:
+                try:
+                    self.store.log_batch(self.run_id, batch)
+                except BaseException as err:  # kept for close() to re-raise
+                    self._error = err
 
 
 class RunTracker:
