@@ -38,7 +38,8 @@
 # Sizing, measured on this project's 2-core machine (seed 0, one torch thread per run, 50k steps,
 # 3 x 20 final evaluation episodes; the periodic evaluations below add about half as much again):
 #   PPO   ~9 s training (~5,800 steps/s) + ~4 s evaluation   -> returns 1000 under all 3 gravities
-#   GPPO ~18 s training (~2,700 steps/s) + ~8 s evaluation   -> 1000 nominal, ~700 at gravity 0.5
+#   GPPO ~40 s training with 128 inducing points + ~8 s evaluation; deterministic evaluation at
+#        50k steps, seeds 0-2, measured by direct runs: 814, 1000, 1000
 #   DDPG ~116 s training (~430 steps/s: one gradient step per env step) + ~11 s evaluation
 # About 9 CPU-minutes for the 9 runs; with 2 workers the DDPG runs set the pace and the study
 # ends after about 5-6 minutes, inside the 10-minute target with room for start-up and tracking.
@@ -51,7 +52,8 @@ seeds: 3
 algorithms:
   - name: gppo
     # Suited to a 1-D action task (DESIGN.md): a critic hidden width of 8 rather than act_dim = 1
-    # (a single GP bottleneck), 64 inducing points, and the usual PPO rollout/step sizes in place
+    # (a single GP bottleneck), the default 128 inducing points (64 left two of three seeds
+    # short of balancing at 50k steps in a measured run), and the usual PPO rollout/step sizes in place
     # of the authors' Walker2d settings.
     overrides:
       value_hidden: [8]
@@ -61,7 +63,6 @@ algorithms:
       clip_eps: 0.2
       gamma: 0.99
       gae_lambda: 0.95
-      num_inducing: 64
   - name: ppo
     # Defaults: 64x64 tanh MLPs, 8 envs x 256 steps, normalised observations and value targets.
   - name: ddpg

@@ -857,7 +857,7 @@ def test_quickstart_study() -> None:
     assert spec.executor == LocalExecutor(kind="local", workers=2)
     gppo = next(run for run in plan.runs if run.algorithm == "gppo")
     assert gppo.config["value_hidden"] == (8,)
-    assert gppo.config["num_inducing"] == 64
+    assert gppo.config["num_inducing"] == 128
     assert gppo.config["rollout_steps"] == 256
 
 
