@@ -60,6 +60,10 @@ def evaluate(
     """
     if episodes < 1:
         raise UsageError(f"evaluation needs at least one episode, got {episodes}")
+    # As in training (gppo.algorithms.train): a GPPO agent's kernel values underflow into
+    # float32 denormals, ~100x slower on x86; an agent loaded from a checkpoint in a fresh
+    # process would otherwise act at that speed.
+    torch.set_flush_denormal(True)
     n = min(env.num_envs, episodes)
     envs = make_vector_env(replace(env, num_envs=n))
     targets = np.full(n, episodes // n)
