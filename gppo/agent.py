@@ -45,11 +45,6 @@ class ActionScaler:
         out: np.ndarray = np.clip(canonical * self._half + self._centre, self.low, self.high)
         return out
 
-    def to_canonical(self, env_actions: np.ndarray) -> np.ndarray:
-        """Inverse map for actions already inside the bounds (used for uniform exploration)."""
-        out: np.ndarray = ((env_actions - self._centre) / self._half).astype(np.float32)
-        return out
-
 
 class Agent:
     """Acts in an env from raw observations; used by evaluation and by checkpoints."""

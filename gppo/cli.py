@@ -16,7 +16,7 @@ from typing import Any, NoReturn
 import yaml
 from rich.console import Console
 
-from gppo.algorithms import ALGORITHMS, Budget, Progress, train
+from gppo.algorithms import ALGORITHMS, Budget, Progress, get_algorithm, train
 from gppo.checkpoint import save_checkpoint
 from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
 from gppo.errors import UsageError
@@ -78,11 +78,7 @@ def _write_csv(path: Path, header: Sequence[str], rows: Any) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     check_env_id(args.env)
-    entry = ALGORITHMS.get(args.algo)
-    if entry is None:
-        raise UsageError(
-            f"unknown algorithm {args.algo!r} (known: {', '.join(sorted(ALGORITHMS))})"
-        )
+    entry = get_algorithm(args.algo)
     budget = (
         Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
     )

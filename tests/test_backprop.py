@@ -98,7 +98,6 @@ def test_ppo_terms_and_grads_match_autograd(ent_coef: float) -> None:
         old,
         torch.randn(n, dtype=F64),
         torch.randn(n, dtype=F64),
-        torch.zeros(n, dtype=F64),
     )
     terms = ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, ent_coef, None)
     assert terms is not None
@@ -133,7 +132,6 @@ def test_ppo_terms_stop_early_on_kl_before_touching_grads() -> None:
         torch.full((n,), -50.0),
         torch.randn(n),
         torch.randn(n),
-        torch.zeros(n),
     )
     assert ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, 0.0, 0.01) is None
     assert torch.all(flat_pi.grad == 1.0)  # type: ignore[union-attr]

@@ -37,7 +37,6 @@ class Minibatch(NamedTuple):
     log_probs: Tensor
     advantages: Tensor
     returns: Tensor
-    values: Tensor
 
 
 class ReplayTransitions(NamedTuple):

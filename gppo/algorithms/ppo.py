@@ -189,7 +189,6 @@ def update(
             data["log_probs"][idx],
             advantages[idx],
             targets[idx],
-            data["values"][idx],
         )
         # Loss and exact gradients by hand (losses.py): autograd's per-op cost dominates here.
         terms = ppo_terms_and_grads(

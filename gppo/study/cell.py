@@ -22,9 +22,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from gppo.algorithms import Budget, Progress, train
+from gppo.algorithms import Progress, train
 from gppo.checkpoint import save_checkpoint
-from gppo.envs import EnvSpec, parse_perturbation
 from gppo.evaluation import EvalResult, evaluate
 from gppo.study.plan import RunSpec
 from gppo.study.tracking import (
@@ -90,8 +89,8 @@ def flatten(prefix: str, value: Any) -> dict[str, Any]:
 class PeriodicEvaluator:
     """Evaluates the live agent every ``every`` env steps on each evaluation variant."""
 
-    def __init__(self, run: RunSpec, env: EnvSpec, buffer: MetricBuffer) -> None:
-        self.run, self.env, self.buffer = run, env, buffer
+    def __init__(self, run: RunSpec, buffer: MetricBuffer) -> None:
+        self.run, self.buffer = run, buffer
         self.every = run.evaluation.every
         self.next_at = self.every or 0
 
@@ -102,7 +101,7 @@ class PeriodicEvaluator:
         for text in self.run.eval_perturbations:
             result = evaluate(
                 progress.agent,
-                self.env.with_perturbation(parse_perturbation(text)),
+                self.run.env_spec(text),
                 self.run.evaluation.periodic_episodes,
                 self.run.evaluation.deterministic,
                 seed=self.run.seed + EVAL_SEED_OFFSET,
@@ -184,21 +183,20 @@ def execute_run(
         )
         store.call(store.client.log_text, run_id, json.dumps(spec, indent=2), "config.json")
         buffer = MetricBuffer(store, run_id)
-        env = EnvSpec(run.env_id, parse_perturbation(run.perturbation), run.num_envs)
-        budget = Budget(run.budget_amount, run.budget_unit)
+        env, budget = run.env_spec(), run.budget
 
         def report(progress: Progress, /) -> None:
             if on_progress is not None:
                 done = progress.env_steps if budget.unit == "steps" else progress.episodes
                 on_progress(run.name, done, budget.amount)
 
-        callback = _callbacks(RunTracker(buffer), PeriodicEvaluator(run, env, buffer), report)
+        callback = _callbacks(RunTracker(buffer), PeriodicEvaluator(run, buffer), report)
         config, result = train(run.algorithm, env, run.seed, budget, run.config, callback)
         results = []
         for text in run.eval_perturbations:
             res = evaluate(
                 result.agent,
-                env.with_perturbation(parse_perturbation(text)),
+                run.env_spec(text),
                 run.evaluation.episodes,
                 run.evaluation.deterministic,
                 seed=run.seed + EVAL_SEED_OFFSET,
