@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -136,26 +138,42 @@ def _default_sigint() -> None:
 
 
 def _start_runner(study: Path) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "gppo.cli", "run", str(study)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-        preexec_fn=_default_sigint,
-    )
+    # The runner's stderr goes to a file beside the study so a failure can say why it ended.
+    with (study.parent / "runner.stderr").open("wb") as log:  # the child keeps its own copy
+        return subprocess.Popen(
+            [sys.executable, "-m", "gppo.cli", "run", str(study)],
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+            start_new_session=True,
+            preexec_fn=_default_sigint,
+        )
+
+
+def _running_cells(db: Path) -> int:
+    """Cells in status RUNNING, read straight from the sqlite file.
+
+    Read-only on purpose: opening a half-created store with MLflow would run its migrations
+    alongside the runner's, which is not what this test is about.
+    """
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as conn:
+            (count,) = conn.execute(
+                "SELECT count(*) FROM runs r JOIN tags t ON t.run_uuid = r.run_uuid "
+                "WHERE t.key = 'gppo.role' AND t.value = 'cell' AND r.status = 'RUNNING'"
+            ).fetchone()
+    except sqlite3.OperationalError:  # no file or no tables yet, or locked for a moment
+        return 0
+    return int(count)
 
 
 def _wait_for_running_cell(tmp_path: Path, proc: subprocess.Popen[bytes]) -> None:
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
-        assert proc.poll() is None, "the runner ended before it could be interrupted"
-        db = tmp_path / "out" / "mlflow.db"
-        if db.exists():
-            try:
-                if any(r.info.status == "RUNNING" for r in cell_runs(tmp_path)):
-                    return
-            except Exception:  # the store may still be being created
-                pass
+        if proc.poll() is not None:
+            err = (tmp_path / "runner.stderr").read_text(errors="replace")[-3000:]
+            raise AssertionError(f"the runner ended ({proc.returncode}) too early:\n{err}")
+        if _running_cells(tmp_path / "out" / "mlflow.db"):
+            return
         time.sleep(0.3)
     raise AssertionError("no cell started running within 60 s")
 

@@ -513,6 +513,38 @@ def test_episodes_that_end_together_are_all_recorded(
     assert len(lengths) == episodes, f"{len(lengths)} of {episodes} episode lengths: {lengths}"
 
 
+def _open_store_when_released(uri: str, barrier: Any, results: Any) -> None:
+    from gppo.study.tracking import Store
+
+    barrier.wait()
+    try:
+        Store(uri).experiment("race")
+        results.put("ok")
+    except Exception as err:  # reported to the test, which names it
+        results.put(f"{type(err).__name__}: {err}")
+
+
+def test_processes_opening_a_new_sqlite_store_together_all_succeed(tmp_path: Path) -> None:
+    """The runner, its workers and a status command may open a fresh store at the same time:
+    the schema is created once and every opener gets the same experiment."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    barrier, results = ctx.Barrier(4), ctx.Queue()
+    uri = f"sqlite:///{tmp_path / 'fresh' / 'mlflow.db'}"
+    procs = [
+        ctx.Process(target=_open_store_when_released, args=(uri, barrier, results))
+        for _ in range(4)
+    ]
+    for p in procs:
+        p.start()
+    outcomes = [results.get(timeout=50) for _ in procs]
+    for p in procs:
+        p.join(timeout=10)
+    assert outcomes == ["ok"] * 4
+    assert len(MlflowClient(uri).search_experiments(filter_string="name = 'race'")) == 1
+
+
 def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
     four_worker_study: FourWorkerStudy,
 ) -> None:

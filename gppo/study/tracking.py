@@ -8,6 +8,7 @@ never dropped. Metrics are batched: a single ``log_metric`` costs ~24 ms on sqli
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import queue
 import random
@@ -15,7 +16,9 @@ import re
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any, TypeVar
+from urllib.parse import urlparse
 
 from mlflow.entities import Metric, Param, Run, RunTag
 from mlflow.exceptions import MlflowException
@@ -47,13 +50,44 @@ def _is_transient(err: Exception) -> bool:
     return "database is locked" in text or "database table is locked" in text or "busy" in text
 
 
+def sqlite_path(uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI, or ``None`` for any other store."""
+    parsed = urlparse(uri)
+    if parsed.scheme != "sqlite" or parsed.path in ("", "/", "/:memory:"):
+        return None
+    return Path(parsed.path[1:])  # sqlite:///rel.db is relative, sqlite:////abs.db absolute
+
+
+def initialize_sqlite(uri: str) -> None:
+    """Create the MLflow schema of a sqlite store once, whoever else opens it at the same time.
+
+    MLflow's tracking store creates its tables when it finds them missing, without a lock, so two
+    processes opening a new file together (the runner and its workers, or a status command or
+    the MLflow UI started as the study begins) can both run the migrations and one fails with
+    "table ... already exists". Here the first opener migrates while holding an exclusive lock
+    on ``<db>.lock``; the others wait for it and then find the schema complete.
+    """
+    path = sqlite_path(uri)
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(f"{path}.lock", "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            # Opening the store is what creates and migrates the tables.
+            MlflowClient(tracking_uri=uri).search_experiments(max_results=1)
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 class Store:
     """An MLflow tracking store (sqlite file, server URL, ...) with retries on lock contention."""
 
     def __init__(self, uri: str, retry_seconds: float = 120.0) -> None:
         self.uri = uri
-        self.client = MlflowClient(tracking_uri=uri)
         self.retry_seconds = retry_seconds
+        self.call(initialize_sqlite, uri)
+        self.client = MlflowClient(tracking_uri=uri)
 
     def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Call ``fn`` and retry with jittered backoff while the store reports it is locked."""
