@@ -269,6 +269,67 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _trial_line(event: Any) -> str:
+    params = ", ".join(
+        f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in event.params.items()
+    )
+    if event.state is None:
+        return f"trial {event.number} started: {params}"
+    value = "" if event.value is None else f" objective {event.value:.4g}"
+    note = f" ({event.note})" if event.note else ""
+    return f"trial {event.number} {event.state}{value} in {event.seconds:.0f}s{note}"
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    import optuna
+
+    from gppo.study.spec import load_study
+    from gppo.study.tuning import (
+        decoded_params,
+        export_best,
+        open_study,
+        run_tuning,
+        tuning_job,
+    )
+    from gppo.study.tuning_report import write_tuning_figures
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
+    spec = load_study(args.study)
+    job = tuning_job(spec, args.storage)
+    t = job.tuning
+    out.print(
+        f"tuning {t.algorithm} on {t.env}: {t.trials} trials x {len(t.seeds)} seeds x "
+        f"{t.budget}, {t.sampler.kind} sampler, {t.pruner.kind} pruner, "
+        f"{args.workers} worker(s)"
+    )
+    out.print(f"optuna study {job.optuna_name!r} in {job.storage}")
+    result = run_tuning(job, args.workers, lambda event: out.print(_trial_line(event)))
+    if result.recovered:
+        out.print(f"{result.recovered} trial(s) left RUNNING by a dead process were failed")
+    counts: dict[str, int] = {}
+    for trial in result.trials:
+        counts[trial.state.name] = counts.get(trial.state.name, 0) + 1
+    out.print(
+        f"done: ran {result.ran} trial(s) now; the study has "
+        + ", ".join(f"{n} {state}" for state, n in sorted(counts.items()))
+    )
+    best = result.best
+    if best is not None:
+        params = decoded_params(t, best.params)
+        out.print(f"best: trial {best.number}, objective {best.value:.4g}, {params}")
+    folder = job.output / "report" / "tuning"
+    written = write_tuning_figures(open_study(job), folder)
+    out.print(
+        f"figures in {folder}: "
+        + ", ".join(name for name, where in written.items() if not where.startswith("left out"))
+    )
+    if args.export:
+        export_best(result, job, Path(args.export))
+        out.print(f"wrote {args.export}")
+    out.print(f"browse it: optuna-dashboard {job.storage}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -321,6 +382,12 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "run":
             sp.add_argument("--workers", type=_positive_int, help="override executor workers")
         sp.set_defaults(func=func)
+    sp = sub.add_parser("tune", help="tune hyperparameters with Optuna (the tuning section)")
+    sp.add_argument("study", help="the study file (study.yaml) with a tuning section")
+    sp.add_argument("--workers", type=_positive_int, default=1, help="trials run in parallel")
+    sp.add_argument("--storage", help="Optuna storage URL (default sqlite <output>/optuna.db)")
+    sp.add_argument("--export", metavar="PATH", help="write the best parameters to this file")
+    sp.set_defaults(func=cmd_tune)
     return parser
 
 

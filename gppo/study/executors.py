@@ -42,10 +42,10 @@ class Executor(Protocol):
     ) -> list[RunOutcome]: ...
 
 
-_updates: Any = None  # the worker's end of the runner's event queue (set by _init_worker)
+_updates: Any = None  # the worker's end of the runner's event queue (set by init_worker)
 
 
-def _init_worker(updates: Any) -> None:
+def init_worker(updates: Any) -> None:
     """Worker initializer: keep the event queue; on Linux, die with the runner.
 
     The queue comes through the initializer because a multiprocessing queue can only be handed
@@ -60,6 +60,11 @@ def _init_worker(updates: Any) -> None:
 
         pr_set_pdeathsig = 1
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+
+
+def worker_queue() -> Any:
+    """In a worker started with :func:`init_worker`: its end of the parent's event queue."""
+    return _updates
 
 
 def _local_worker(run: RunSpec, context: TrackingContext) -> RunOutcome:
@@ -85,7 +90,7 @@ class LocalExecutor:
         outcomes: list[RunOutcome] = []
         updates = ctx.Queue()
         pool = ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=_init_worker, initargs=(updates,)
+            self.workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
         )
         pending: set[Future[RunOutcome]] = {pool.submit(_local_worker, r, context) for r in runs}
         try:
@@ -97,14 +102,14 @@ class LocalExecutor:
                     outcomes.append(outcome)
                     events(Event(outcome.name, "ended", outcome=outcome))
         except BaseException:
-            _interrupt(pool)
+            interrupt_pool(pool)
             raise
         pool.shutdown()
         _drain(updates, events)
         return outcomes
 
 
-def _interrupt(pool: ProcessPoolExecutor, grace: float = 15.0) -> None:
+def interrupt_pool(pool: ProcessPoolExecutor, grace: float = 15.0) -> None:
     """Stop a pool whose runner is being interrupted, letting each worker mark its run KILLED.
 
     Queued runs are cancelled; running workers get SIGINT (a KeyboardInterrupt in

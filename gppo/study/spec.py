@@ -22,7 +22,6 @@ the YAML as data only: a safe loader that refuses every explicit tag (``!!python
 
 from __future__ import annotations
 
-import difflib
 import os
 import re
 from collections.abc import Callable, Mapping
@@ -32,14 +31,12 @@ from typing import Annotated, Any, Literal, Self
 import gymnasium as gym
 import yaml
 from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
     Field,
     StrictBool,
     StrictInt,
     StrictStr,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -50,18 +47,9 @@ from gppo.algorithms.registry import AlgorithmEntry, get_algorithm
 from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import apply_perturbation, parse_perturbation
 from gppo.errors import UsageError
+from gppo.study.sections import Count, FieldError, Loc, Section
+from gppo.study.tuning_spec import TuningSpec
 
-#: A location in the study data: mapping keys and sequence indices, outermost first.
-Loc = tuple[str | int, ...]
-
-
-def _integral(value: Any) -> Any:
-    """``1e5`` -> ``100000``: budgets are often written in exponent form."""
-    return int(value) if isinstance(value, float) and value.is_integer() else value
-
-
-#: A positive integer: ``5`` or ``1e5``, but not ``true``, ``"5"`` or ``2.5``.
-Count = Annotated[StrictInt, BeforeValidator(_integral), Field(gt=0)]
 #: At most this many seeds: a count is expanded into a list when the file is loaded.
 MAX_SEEDS = 1000
 #: Executor kinds, the discriminator values of :data:`ExecutorSpec`.
@@ -73,19 +61,6 @@ TRACKING_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "
 #: against alias bombs (a few lines of nested ``*refs`` that expand to billions of values).
 MAX_VALUES = 100_000
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
-
-
-class FieldError(UsageError):
-    """A validation error whose culprit lies below the field that raised it.
-
-    Attributes:
-        path: keys and indices from the validated field to the culprit, e.g. ``("lr",)`` for an
-            overrides validator; the loader appends it to pydantic's location to find the line.
-    """
-
-    def __init__(self, message: str, path: Loc = ()) -> None:
-        super().__init__(message)
-        self.path = path
 
 
 class StudyFileError(UsageError):
@@ -126,30 +101,15 @@ def _one_line(file: str, line: int | None, field: str | None, problem: str) -> s
 # ---------------------------------------------------------------------------------------------
 
 
-class _Section(BaseModel):
-    """A frozen mapping of known keys; an unknown key is an error that suggests the right one."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _known_keys(cls, data: Any) -> Any:
-        if isinstance(data, Mapping):
-            allowed = list(cls.model_fields)
-            for key in data:
-                if key not in allowed:
-                    close = difflib.get_close_matches(str(key), allowed, n=1)
-                    known = f"known: {', '.join(allowed)}"
-                    hint = f"did you mean {close[0]!r}?" if close else known
-                    raise FieldError(f"unknown key {key!r} ({hint})", (str(key),))
-        return data
-
-
-class AlgorithmSpec(_Section):
+class AlgorithmSpec(Section):
     """One algorithm of the grid with its hyperparameters."""
 
     name: StrictStr
     """A registered algorithm: ``gppo``, ``ppo`` or ``ddpg``."""
+    include: StrictStr | None = None
+    """A file of overrides written by ``gppo-study tune --export`` (relative to the study
+    file); its tuned values go on top of this entry's ``overrides`` (the search started from
+    them, so a tuned value must not be silently replaced by the one it was tuned from)."""
     overrides: dict[StrictStr, Any] = Field(default_factory=dict)
     """Hyperparameters by config field name, applied on top of the algorithm's defaults."""
     env_overrides: dict[StrictStr, dict[StrictStr, Any]] = Field(default_factory=dict)
@@ -160,6 +120,15 @@ class AlgorithmSpec(_Section):
     def _registered(cls, name: str) -> str:
         get_algorithm(name)
         return name
+
+    @model_validator(mode="before")
+    @classmethod
+    def _included(cls, data: Any, info: ValidationInfo) -> Any:
+        if not isinstance(data, Mapping) or data.get("include") is None:
+            return data
+        base = (info.context or {}).get("base", Path("."))
+        included = read_overrides(base / str(data["include"]), str(data.get("name")))
+        return {**data, "overrides": {**dict(data.get("overrides") or {}), **included}}
 
     @model_validator(mode="after")
     def _valid_configs(self) -> Self:
@@ -194,7 +163,28 @@ def _check_overrides(
         raise FieldError(str(err), where) from None
 
 
-class EnvironmentSpec(_Section):
+def read_overrides(path: Path, algorithm: str) -> dict[str, Any]:
+    """The ``overrides`` of an exported file (``gppo-study tune --export``) for ``algorithm``.
+
+    Raises:
+        FieldError: at ``include``, for a missing or invalid file, or one written for another
+            algorithm.
+    """
+    where: Loc = ("include",)
+    try:
+        data, _ = _parse_yaml(_read(path, str(path)), str(path))
+    except StudyFileError as err:
+        raise FieldError(str(err), where) from None
+    if not isinstance(data, Mapping) or not isinstance(data.get("overrides"), Mapping):
+        raise FieldError(f"{path}: not an overrides file (algorithm:, overrides:)", where)
+    if data.get("algorithm") != algorithm:
+        raise FieldError(
+            f"{path}: holds overrides for {data.get('algorithm')!r}, not {algorithm!r}", where
+        )
+    return dict(data["overrides"])
+
+
+class EnvironmentSpec(Section):
     """One environment of the grid and the training budget on it."""
 
     id: StrictStr
@@ -229,7 +219,7 @@ class EnvironmentSpec(_Section):
         return Budget(self.steps, "steps")
 
 
-class PerturbationsSpec(_Section):
+class PerturbationsSpec(Section):
     """Dynamics variants: each training variant is a grid axis; every trained model is then
     evaluated on each evaluation variant (how robustness under modified gravity is measured).
 
@@ -259,7 +249,7 @@ class PerturbationsSpec(_Section):
         return tuple(canonical)
 
 
-class EvaluationSpec(_Section):
+class EvaluationSpec(Section):
     """How trained models are evaluated."""
 
     episodes: Count = 100
@@ -276,7 +266,7 @@ def _cpu_count() -> int:
     return os.cpu_count() or 1
 
 
-class LocalExecutor(_Section):
+class LocalExecutor(Section):
     """Each run in its own process on this machine, one torch thread each."""
 
     kind: Literal["local"] = "local"
@@ -284,7 +274,7 @@ class LocalExecutor(_Section):
     """Runs at a time; default: the CPU count."""
 
 
-class RayExecutor(_Section):
+class RayExecutor(Section):
     """Each run as a Ray task on an existing cluster (``ray start --head`` or a real one)."""
 
     kind: Literal["ray"]
@@ -298,12 +288,13 @@ class RayExecutor(_Section):
 
 
 ExecutorSpec = Annotated[LocalExecutor | RayExecutor, Field(discriminator="kind")]
-#: Top-level fields whose value is a discriminated union: pydantic puts the tag into error
-#: locations (``executor.ray.address``); the loader drops it to match the file.
-_UNION_FIELDS: frozenset[Loc] = frozenset({("executor",)})
+#: Fields whose value is a discriminated union: pydantic puts the tag into error locations
+#: (``executor.ray.address``, ``tuning.space.lr.float.low``); the loader drops it to match the
+#: file. ``*`` stands for any key (a search-space parameter's name).
+_UNION_FIELDS: tuple[Loc, ...] = (("executor",), ("tuning", "space", "*"))
 
 
-class StudySpec(_Section):
+class StudySpec(Section):
     """A whole study: the grid of seeds x algorithms x environments x training perturbations.
 
     Validating one makes each environment once (to check its action space and that every
@@ -328,6 +319,8 @@ class StudySpec(_Section):
     """Final and periodic evaluation settings."""
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
+    tuning: TuningSpec | None = None
+    """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning_spec`)."""
 
     @model_validator(mode="before")
     @classmethod
@@ -409,8 +402,38 @@ class StudySpec(_Section):
                         ("algorithms", i, "env_overrides", env_id),
                     )
         for i, env_id in enumerate(env_ids):
-            _check_env_takes(env_id, i, self.perturbations)
+            _check_env_takes(
+                env_id,
+                ("environments", i, "id"),
+                [
+                    (("perturbations", g, j), text)
+                    for g in ("train", "evaluate")
+                    for j, text in enumerate(getattr(self.perturbations, g))
+                ],
+            )
+        if self.tuning is not None:
+            tuning = self.tuning
+            try:
+                tuning.check_space(self.tuning_base())
+            except FieldError as err:
+                raise FieldError(str(err), ("tuning", *err.path)) from None
+            _check_env_takes(
+                tuning.env,
+                ("tuning", "env"),
+                [(("tuning", "perturbation"), tuning.perturbation)]
+                + [(("tuning", "evaluate", j), text) for j, text in enumerate(tuning.evaluate)],
+            )
         return self
+
+    def tuning_base(self) -> dict[str, Any]:
+        """The overrides tuning trials start from: the study's own for the tuned algorithm and
+        env when it lists that algorithm, else none (the defaults)."""
+        if self.tuning is None:
+            return {}
+        for algorithm in self.algorithms:
+            if algorithm.name == self.tuning.algorithm:
+                return {**algorithm.overrides, **algorithm.env_overrides.get(self.tuning.env, {})}
+        return {}
 
     @property
     def tracking_uri(self) -> str:
@@ -427,20 +450,20 @@ def _check_distinct(values: list[Any], path: Callable[[int], Loc]) -> None:
             raise FieldError(f"{value!r} is listed twice", path(i))
 
 
-def _check_env_takes(env_id: str, index: int, perturbations: PerturbationsSpec) -> None:
-    """Make ``env_id`` once and apply every perturbation to it, as a run will (the env's action
-    space is checked on the way); raise at the first that does not fit."""
+def _check_env_takes(env_id: str, where: Loc, perturbations: list[tuple[Loc, str]]) -> None:
+    """Make ``env_id`` once (``where`` locates its id) and apply every perturbation to it, as a
+    run will (the env's action space is checked on the way); raise at the first that does not
+    fit, at its own location."""
     try:
         env = make_env(env_id)
     except (UsageError, gym.error.Error) as err:
-        raise FieldError(str(err), ("environments", index, "id")) from None
+        raise FieldError(str(err), where) from None
     try:
-        for group in ("train", "evaluate"):
-            for j, text in enumerate(getattr(perturbations, group)):
-                try:
-                    apply_perturbation(env, env_id, parse_perturbation(text))
-                except UsageError as err:
-                    raise FieldError(str(err), ("perturbations", group, j)) from None
+        for loc, text in perturbations:
+            try:
+                apply_perturbation(env, env_id, parse_perturbation(text))
+            except UsageError as err:
+                raise FieldError(str(err), loc) from None
     finally:
         env.close()
 
@@ -528,7 +551,7 @@ def load_study(path: str | Path) -> StudySpec:
         )
     assert root is not None  # a mapping came from a node
     try:
-        return StudySpec.model_validate(data)
+        return StudySpec.model_validate(data, context={"base": Path(path).parent})
     except ValidationError as err:
         raise _file_error(file, root, err) from None
 
@@ -630,7 +653,13 @@ def _describe(error: ErrorDetails) -> tuple[Loc, str]:
 
 
 def _without_union_tags(loc: Loc) -> Loc:
-    return tuple(step for i, step in enumerate(loc) if not (i and loc[:i] in _UNION_FIELDS))
+    def union_above(i: int) -> bool:
+        return any(
+            len(field) == i and all(f in ("*", step) for f, step in zip(field, loc, strict=False))
+            for field in _UNION_FIELDS
+        )
+
+    return tuple(step for i, step in enumerate(loc) if not (i and union_above(i)))
 
 
 def _line_of(root: yaml.Node, loc: Loc) -> int:
