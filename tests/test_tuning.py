@@ -290,3 +290,12 @@ def test_the_iqm_objective_matches_scipys_trimmed_mean(n: int) -> None:
     values = np.random.default_rng(n).normal(size=n)
     assert score(values, "iqm") == pytest.approx(scipy.stats.trim_mean(values, 0.25))
     assert score(values, "mean") == pytest.approx(values.mean())
+
+
+def test_the_example_tuning_study_loads() -> None:
+    spec = load_study(Path(__file__).parent.parent / "studies" / "tuning.yaml")
+    job = tuning_job(spec)
+    assert job.tuning.algorithm == "ppo"
+    assert job.base == {"rollout_steps": 256}  # the study's own PPO overrides
+    assert job.storage.endswith("/runs/tuning/optuna.db")
+    assert job.optuna_name.startswith("tuning/ppo/InvertedPendulum-v5/")
