@@ -278,8 +278,10 @@ def test_tuning_resumes_after_kill_9_without_repeating_finished_trials(tmp_path:
 
 def test_two_workers_share_one_storage_and_keep_the_trial_count(tmp_path: Path) -> None:
     study = write(tmp_path, trials=4, **{"kind: tpe": "kind: random"})
-    assert main(["tune", str(study), "--workers", "2"]) == 0
-    trials = trials_of(study)
+    storage = f"sqlite:///{tmp_path / 'elsewhere' / 'search.db'}"  # any SQLAlchemy URL
+    assert main(["tune", str(study), "--workers", "2", "--storage", storage]) == 0
+    trials = open_study(tuning_job(load_study(study), storage)).get_trials()
+    assert not (tmp_path / "out" / "optuna.db").exists()
     assert len(trials) == 4
     assert {t.state.name for t in trials} == {"COMPLETE"}
     assert len(mlflow_runs(tmp_path, "trial")) == 4
