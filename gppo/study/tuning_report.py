@@ -45,7 +45,9 @@ def write_tuning_figures(study: optuna.Study, folder: Path) -> dict[str, str]:
         if not complete or (name == "param_importances" and len(complete) < 2):
             written[name] = "left out: too few completed trials"
             continue
-        with warnings.catch_warnings():
+        # Optuna's plots switch matplotlib to its ggplot style globally; rc_context puts the
+        # caller's style back afterwards (a report's seaborn figures keep theirs).
+        with warnings.catch_warnings(), matplotlib.rc_context():
             # Optuna marks its matplotlib plots experimental; the figures are what we want.
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             # With one completed trial an axis has a single value; matplotlib widens it and
@@ -56,11 +58,11 @@ def write_tuning_figures(study: optuna.Study, folder: Path) -> dict[str, str]:
             except (ValueError, RuntimeError) as err:  # e.g. importances of a constant objective
                 written[name] = f"left out: {err}"
                 continue
-        figure = getattr(axes, "figure", None) or axes.flat[0].figure
-        figure.set_size_inches(8, 5)
-        figure.tight_layout()
-        for suffix in ("png", "pdf"):
-            figure.savefig(folder / f"{name}.{suffix}", dpi=120)
-        plt.close(figure)
+            figure = getattr(axes, "figure", None) or axes.flat[0].figure
+            figure.set_size_inches(8, 5)
+            figure.tight_layout()
+            for suffix in ("png", "pdf"):
+                figure.savefig(folder / f"{name}.{suffix}", dpi=120)
+            plt.close(figure)
         written[name] = str(folder / f"{name}.png")
     return written
