@@ -284,14 +284,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
     import optuna
 
     from gppo.study.spec import load_study
-    from gppo.study.tuning import (
-        decoded_params,
-        export_best,
-        open_study,
-        run_tuning,
-        tuning_job,
-    )
-    from gppo.study.tuning_report import write_tuning_figures
+    from gppo.study.tuning.export import export_best
+    from gppo.study.tuning.figures import write_tuning_figures
+    from gppo.study.tuning.job import tuning_job
+    from gppo.study.tuning.runner import run_tuning
+    from gppo.study.tuning.search import decoded_params, open_study
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
     spec = load_study(args.study)

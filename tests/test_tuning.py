@@ -19,7 +19,8 @@ from mlflow.tracking import MlflowClient
 
 from gppo.cli import main
 from gppo.study.spec import load_study
-from gppo.study.tuning import open_study, score, tuning_job
+from gppo.study.tuning.job import tuning_job
+from gppo.study.tuning.search import open_study, score
 
 BASE = """\
 name: tune

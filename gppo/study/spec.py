@@ -48,7 +48,7 @@ from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import apply_perturbation, parse_perturbation
 from gppo.errors import UsageError
 from gppo.study.sections import Count, FieldError, Loc, Section
-from gppo.study.tuning_spec import TuningSpec
+from gppo.study.tuning.spec import TuningSpec
 
 #: At most this many seeds: a count is expanded into a list when the file is loaded.
 MAX_SEEDS = 1000

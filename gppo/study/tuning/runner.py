@@ -1,0 +1,248 @@
+"""Running a job: the tuner lock, stale-trial recovery, the parent MLflow run, and the worker
+loop (in process or in ``workers`` spawned processes) that keeps the trial count exact."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import logging
+import multiprocessing
+import time
+import warnings
+from collections.abc import Iterator, Mapping
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import optuna
+from optuna.trial import FrozenTrial, Trial, TrialState
+
+from gppo.errors import UsageError
+from gppo.study.cell import flatten, package_versions
+from gppo.study.executors import init_worker, interrupt_pool, worker_queue
+from gppo.study.runner import git_provenance
+from gppo.study.tracking import TAG_PREFIX, Store
+from gppo.study.tuning.job import TuningJob
+from gppo.study.tuning.search import (
+    GRACE_S,
+    HEARTBEAT_S,
+    _encoded_start,
+    make_sampler,
+    open_study,
+    used_trials,
+)
+from gppo.study.tuning.trial import (
+    ROLE,
+    TRIAL_STATE,
+    EventSink,
+    TrialContext,
+    run_trial,
+)
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def _file_lock(path: Path, blocking: bool = True) -> Iterator[IO[str]]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a+") as handle:
+        flags = fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB)
+        try:
+            fcntl.flock(handle, flags)
+        except BlockingIOError:
+            raise UsageError(f"{path.parent}: another gppo-study tune holds this study") from None
+        try:
+            yield handle
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+class _CreationLock:
+    """An exclusive file lock held from "count the trials" until the next trial exists."""
+
+    def __init__(self, path: Path) -> None:
+        self.handle = path.open("a+")
+        fcntl.flock(self.handle, fcntl.LOCK_EX)
+
+    def release(self) -> None:
+        if not self.handle.closed:
+            fcntl.flock(self.handle, fcntl.LOCK_UN)
+            self.handle.close()
+
+
+def work(job: TuningJob, context: TrialContext, events: EventSink) -> int:
+    """One worker: run trials until the study has ``trials`` of them; returns how many it ran.
+
+    Counting the trials and creating the next one happen under a file lock shared by all the
+    job's workers, released as soon as the trial exists (it then counts as RUNNING).
+    """
+    study = open_study(job)
+    ran = 0
+    while True:
+        lock = _CreationLock(job.output / ".tune-trials.lock")
+        try:
+            if used_trials(study) >= job.tuning.trials:
+                return ran
+            study.sampler = make_sampler(job.tuning, len(study.get_trials(deepcopy=False)))
+
+            def objective(trial: Trial, lock: _CreationLock = lock) -> float:
+                lock.release()
+                return run_trial(job, context, trial, events)
+
+            # catch: a failing trial is recorded FAIL and the search goes on.
+            study.optimize(objective, n_trials=1, catch=(Exception,), gc_after_trial=False)
+            ran += 1
+        finally:
+            lock.release()
+
+
+def _worker(job: TuningJob, context: TrialContext) -> int:
+    """A spawned worker process: events into the parent's queue."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    queue = worker_queue()
+    return work(job, context, queue.put)
+
+
+def _run_workers(job: TuningJob, context: TrialContext, workers: int, events: EventSink) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    updates = ctx.Queue()
+    pool = ProcessPoolExecutor(
+        workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
+    )
+    pending: set[Future[int]] = {pool.submit(_worker, job, context) for _ in range(workers)}
+
+    def drain() -> None:
+        while not updates.empty():
+            events(updates.get())
+
+    try:
+        while pending:
+            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            drain()
+            for future in done:
+                future.result()
+    except BaseException:
+        interrupt_pool(pool)
+        raise
+    pool.shutdown()
+    time.sleep(0.1)  # the queue's feeder thread may still be flushing the last events
+    drain()
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    """How the search stands after a ``tune`` call."""
+
+    optuna_name: str
+    storage: str
+    trials: list[FrozenTrial]
+    ran: int
+    recovered: int
+
+    @property
+    def best(self) -> FrozenTrial | None:
+        done = [t for t in self.trials if t.state == TrialState.COMPLETE and t.value is not None]
+        return max(done, key=lambda t: (t.value, -t.number)) if done else None
+
+
+def _parent_run(
+    store: Store, experiment_id: str, job: TuningJob, provenance: Mapping[str, str]
+) -> str:
+    found = store.runs(
+        experiment_id,
+        f"tags.`{ROLE}` = 'tuning' and tags.`{TAG_PREFIX}optuna_study` = '{job.optuna_name}'",
+    )
+    if found:
+        run_id = str(found[0].info.run_id)
+        store.call(store.client.update_run, run_id, "RUNNING")
+        return run_id
+    tags = {
+        ROLE: "tuning",
+        f"{TAG_PREFIX}optuna_study": job.optuna_name,
+        f"{TAG_PREFIX}optuna_storage": job.storage,
+        f"{TAG_PREFIX}algorithm": job.tuning.algorithm,
+        f"{TAG_PREFIX}env": job.tuning.env,
+        **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()},
+        **{f"{TAG_PREFIX}version.{k}": v for k, v in package_versions().items()},
+    }
+    name = f"tune/{job.tuning.algorithm}/{job.tuning.env}"
+    run = store.call(store.client.create_run, experiment_id, tags=tags, run_name=name)
+    store.log_batch(run.info.run_id, params=flatten("", job.identity()))
+    store.call(
+        store.client.log_text, run.info.run_id, json.dumps(job.identity(), indent=2), "tuning.json"
+    )
+    return str(run.info.run_id)
+
+
+def recover_stale(study: optuna.Study, store: Store, wait_s: float = GRACE_S + HEARTBEAT_S) -> int:
+    """Fail trials left RUNNING by a dead process and mark their MLflow runs FAILED.
+
+    A trial's heartbeat must be older than the grace period before Optuna fails it, so this
+    waits up to ``wait_s`` for recently killed ones; trials still beating belong to live
+    workers elsewhere and are left alone. Returns how many trials were failed.
+    """
+
+    def running() -> list[FrozenTrial]:
+        return [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.RUNNING]
+
+    before = {t.number for t in running()}
+    deadline = time.monotonic() + (wait_s if before else 0)
+    while True:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
+        if not running() or time.monotonic() >= deadline:
+            break
+        time.sleep(0.5)
+    failed = [
+        t
+        for t in study.get_trials(deepcopy=False)
+        if t.number in before and t.state == TrialState.FAIL
+    ]
+    for trial in failed:
+        run_id = trial.user_attrs.get("mlflow_run_id")
+        if run_id:
+            store.call(store.client.set_tag, run_id, TRIAL_STATE, "FAIL")
+            store.call(store.client.set_terminated, run_id, "FAILED")
+    return len(failed)
+
+
+def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None) -> TuningResult:
+    """Run the trials the job still lacks (see the module docstring); returns where it stands.
+
+    Raises:
+        UsageError: another ``tune`` holds the study, or the storage cannot be opened.
+    """
+    sink = events or (lambda event: None)
+    with _file_lock(job.output / ".tuner.lock", blocking=False):
+        study = open_study(job)
+        if not study.get_trials(deepcopy=False):
+            for start in job.tuning.start_from:
+                study.enqueue_trial(_encoded_start(job.tuning, start), skip_if_exists=True)
+        store = Store(job.tracking_uri)
+        local = job.tracking_uri.startswith("sqlite:")
+        artifacts = (job.output / "artifacts").as_uri() if local else None
+        experiment_id = store.experiment(job.study, artifacts)
+        provenance = {**git_provenance(), "study": job.study}
+        parent = _parent_run(store, experiment_id, job, provenance)
+        recovered = recover_stale(study, store)
+        before = used_trials(study)
+        context = TrialContext(store.uri, experiment_id, parent, provenance)
+        status = "KILLED"
+        try:
+            if workers <= 1:
+                work(job, context, sink)
+            else:
+                _run_workers(job, context, workers, sink)
+            status = "FINISHED"
+        finally:
+            store.call(store.client.set_terminated, parent, status)
+        trials = study.get_trials()
+        return TuningResult(
+            job.optuna_name, job.storage, trials, used_trials(study) - before, recovered
+        )
