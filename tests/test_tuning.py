@@ -228,7 +228,17 @@ def test_an_include_for_another_algorithm_is_refused(
     assert "not 'ppo'" in err
 
 
-def test_tuning_resumes_after_kill_9_without_repeating_finished_trials(tmp_path: Path) -> None:
+def _default_sigint() -> None:
+    # A background child inherits SIGINT ignored; a user's Ctrl-C reaches a foreground one.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
+def test_tuning_resumes_after_an_interruption_without_repeating_finished_trials(
+    tmp_path: Path, how: str
+) -> None:
+    """kill -9 (the trial is failed by its stopped heartbeat) or Ctrl-C (failed at once, its
+    MLflow run KILLED); either way the rerun keeps the finished trials and runs the rest."""
     study = write(tmp_path, steps=2048, trials=50)
     log = tmp_path / "tune.out"
     with log.open("wb") as sink:
@@ -238,6 +248,7 @@ def test_tuning_resumes_after_kill_9_without_repeating_finished_trials(tmp_path:
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"},
             start_new_session=True,
+            preexec_fn=_default_sigint,
         )
     try:
         deadline = time.monotonic() + 50
@@ -250,15 +261,21 @@ def test_tuning_resumes_after_kill_9_without_repeating_finished_trials(tmp_path:
             time.sleep(0.1)
         else:
             raise AssertionError(log.read_text())
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        os.killpg(proc.pid, getattr(signal, how))
+        code = proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     before = trials_of(study)
     finished = {t.number: t.params for t in before if t.state.name == "COMPLETE"}
     assert len(finished) >= 2
-    assert any(t.state.name == "RUNNING" for t in before)  # the killed one, not yet failed
+    if how == "SIGKILL":
+        assert any(t.state.name == "RUNNING" for t in before)  # the killed one, not yet failed
+    else:
+        assert code == 130
+        assert "RUNNING" not in {t.state.name for t in before}
+        (parent,) = mlflow_runs(tmp_path, "tuning")
+        assert parent.info.status == "KILLED"
 
     # Trials count across reruns: ask for two more than were finished, and resume.
     study.write_text(study.read_text().replace("trials: 50", f"trials: {len(finished) + 2}"))
@@ -269,11 +286,12 @@ def test_tuning_resumes_after_kill_9_without_repeating_finished_trials(tmp_path:
     assert "RUNNING" not in states
     assert states.count("COMPLETE") == len(finished) + 2  # only the missing ones were run
     killed = [t for t in after if t.state.name == "FAIL"]
-    assert len(killed) == 1  # failed by its stopped heartbeat
-    runs = [r for r in mlflow_runs(tmp_path, "trial")]
+    assert len(killed) == 1
+    runs = mlflow_runs(tmp_path, "trial")
     by_trial = {r.data.tags["gppo.trial"]: r for r in runs}
     assert len(by_trial) == len(runs) == len(after)  # one MLflow run per trial, none repeated
-    assert by_trial[str(killed[0].number)].info.status == "FAILED"
+    status = {"SIGKILL": "FAILED", "SIGINT": "KILLED"}[how]
+    assert by_trial[str(killed[0].number)].info.status == status
     assert by_trial[str(killed[0].number)].data.tags["gppo.trial_state"] == "FAIL"
 
 
