@@ -9,10 +9,10 @@ from gppo.study.spec import (
     LocalExecutor,
     PerturbationsSpec,
     RayExecutor,
-    StudyFileError,
     StudySpec,
     load_study,
 )
+from gppo.study.study_file import StudyFileError
 
 __all__ = [
     "AlgorithmSpec",

@@ -48,6 +48,16 @@ from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import apply_perturbation, parse_perturbation
 from gppo.errors import UsageError
 from gppo.study.sections import Count, FieldError, Loc, Section
+from gppo.study.study_file import (
+    StudyFileError,
+    dotted,
+    kind_of,
+    line_of,
+    one_line,
+    parse_yaml,
+    read_text,
+    shown,
+)
 from gppo.study.tuning.spec import TuningSpec
 
 #: At most this many seeds: a count is expanded into a list when the file is loaded.
@@ -57,43 +67,7 @@ EXECUTOR_KINDS = ("local", "ray")
 #: MLflow store schemes a study may name. File stores (``./mlruns``, ``file:``) raise since
 #: MLflow 3.13 (DESIGN.md), so they are refused here rather than when the runner starts.
 TRACKING_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "databricks")
-#: The most values a study file may expand to, each alias counted where it is used: a guard
-#: against alias bombs (a few lines of nested ``*refs`` that expand to billions of values).
-MAX_VALUES = 100_000
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
-
-
-class StudyFileError(UsageError):
-    """A study file that cannot be used; the message is one line naming file, line and field.
-
-    Attributes:
-        file: the file as given to :func:`load_study`.
-        line: 1-based line of the problem (``None`` when the file could not be read).
-        field: dotted path of the field at fault (``algorithms.0.overrides.lr``), or ``None``.
-        problem: what is wrong.
-        problems: every problem found, each formatted like the message (the first is the message).
-    """
-
-    def __init__(
-        self,
-        file: str,
-        line: int | None,
-        field: str | None,
-        problem: str,
-        problems: tuple[str, ...] = (),
-    ) -> None:
-        super().__init__(_one_line(file, line, field, problem))
-        self.file, self.line, self.field, self.problem = file, line, field, problem
-        self.problems = problems or (str(self),)
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        # Pickled with all its fields (an executor may carry it across processes).
-        return (type(self), (self.file, self.line, self.field, self.problem, self.problems))
-
-
-def _one_line(file: str, line: int | None, field: str | None, problem: str) -> str:
-    parts = [file if line is None else f"{file}:{line}", *([field] if field else []), problem]
-    return " ".join(": ".join(parts).split())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,7 +146,7 @@ def read_overrides(path: Path, algorithm: str) -> dict[str, Any]:
     """
     where: Loc = ("include",)
     try:
-        data, _ = _parse_yaml(_read(path, str(path)), str(path))
+        data, _ = parse_yaml(read_text(path, str(path)), str(path))
     except StudyFileError as err:
         raise FieldError(str(err), where) from None
     if not isinstance(data, Mapping) or not isinstance(data.get("overrides"), Mapping):
@@ -473,65 +447,6 @@ def _check_env_takes(env_id: str, where: Loc, perturbations: list[tuple[Loc, str
 # ---------------------------------------------------------------------------------------------
 
 
-class _RefusedYamlError(Exception):
-    """A refused YAML construct, with its 1-based line and its location in the data."""
-
-    def __init__(self, line: int, loc: Loc, message: str) -> None:
-        super().__init__(message)
-        self.line, self.loc, self.message = line, loc, message
-
-
-class _StudyLoader(yaml.SafeLoader):
-    """PyYAML's safe loader that also refuses explicit tags and duplicate keys.
-
-    It tracks the location of the node being composed, so a refusal names its field. Composed
-    nodes keep their start marks, which is where the error lines come from.
-    """
-
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._loc: list[str | int] = []
-
-    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
-        # index: the key node for a mapping value, an int for a sequence item, None for a key.
-        step = index.value if isinstance(index, yaml.ScalarNode) else index
-        loc = tuple(self._loc) if step is None else (*self._loc, step)
-        event = self.peek_event()  # type: ignore[no-untyped-call]  # untyped in types-PyYAML
-        tag = getattr(event, "tag", None)  # alias events have none
-        if tag is not None:
-            shown = str(tag).replace("tag:yaml.org,2002:", "!!")
-            raise _RefusedYamlError(
-                event.start_mark.line + 1, loc, f"YAML tags are not allowed here (found {shown})"
-            )
-        if step is None:
-            return super().compose_node(parent, index)
-        self._loc.append(step)
-        try:
-            return super().compose_node(parent, index)
-        finally:
-            self._loc.pop()
-
-    def compose_mapping_node(self, anchor: Any) -> yaml.MappingNode:
-        node = super().compose_mapping_node(anchor)
-        seen: set[str] = set()
-        for key, _ in node.value:
-            if isinstance(key, yaml.ScalarNode):
-                if key.value in seen:
-                    loc = (*self._loc, key.value)
-                    raise _RefusedYamlError(key.start_mark.line + 1, loc, "this key is given twice")
-                seen.add(key.value)
-        return node
-
-
-# YAML 1.1 reads ``3e-4`` and ``1e5`` as strings (its floats need a dot); YAML 1.2 and every
-# researcher read them as numbers. The class attribute is copied, so SafeLoader is unchanged.
-_StudyLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
 def load_study(path: str | Path) -> StudySpec:
     """Read, parse and validate a study file; nothing is started or written.
 
@@ -541,74 +456,19 @@ def load_study(path: str | Path) -> StudySpec:
             ``<file>:<line>: <dotted.field.path>: <what is wrong>``.
     """
     file = str(path)
-    data, root = _parse_yaml(_read(Path(path), file), file)
+    data, root = parse_yaml(read_text(Path(path), file), file)
     if not isinstance(data, dict):
         raise StudyFileError(
             file,
             1 if root is None else root.start_mark.line + 1,
             None,
-            f"a study file is a mapping (name:, seeds:, algorithms:, ...), not {_kind(data)}",
+            f"a study file is a mapping (name:, seeds:, algorithms:, ...), not {kind_of(data)}",
         )
     assert root is not None  # a mapping came from a node
     try:
         return StudySpec.model_validate(data, context={"base": Path(path).parent})
     except ValidationError as err:
         raise _file_error(file, root, err) from None
-
-
-def _read(path: Path, file: str) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise StudyFileError(file, None, None, "no such study file") from None
-    except UnicodeDecodeError:
-        raise StudyFileError(file, None, None, "not a UTF-8 text file") from None
-    except OSError as err:
-        raise StudyFileError(file, None, None, f"cannot read it: {err.strerror}") from None
-
-
-def _parse_yaml(text: str, file: str) -> tuple[Any, yaml.Node | None]:
-    """The file's data (plain dicts, lists and scalars) and its root node (for line numbers)."""
-    loader = _StudyLoader(text)
-    try:
-        root = loader.get_single_node()
-        if root is None:
-            return None, None
-        if _expanded_size(root, {}, set()) > MAX_VALUES:
-            raise StudyFileError(
-                file,
-                None,
-                None,
-                f"the file expands to more than {MAX_VALUES} values "
-                "(YAML aliases used too often or recursively)",
-            )
-        return loader.construct_document(root), root
-    except _RefusedYamlError as problem:
-        raise StudyFileError(file, problem.line, _dotted(problem.loc), problem.message) from None
-    except yaml.MarkedYAMLError as err:
-        mark = err.problem_mark or err.context_mark
-        line = None if mark is None else mark.line + 1
-        context = f" ({err.context})" if err.context else ""
-        raise StudyFileError(file, line, None, f"invalid YAML: {err.problem}{context}") from None
-    except yaml.YAMLError as err:
-        raise StudyFileError(file, None, None, f"invalid YAML: {err}") from None
-    finally:
-        loader.dispose()
-
-
-def _expanded_size(node: yaml.Node, sizes: dict[int, int], active: set[int]) -> int:
-    """Values under ``node`` with every alias expanded; cycles count as too many."""
-    if id(node) in active:
-        return MAX_VALUES + 1
-    if id(node) not in sizes:
-        active.add(id(node))
-        if isinstance(node, yaml.MappingNode):
-            children = [child for pair in node.value for child in pair]
-        else:
-            children = node.value if isinstance(node, yaml.SequenceNode) else []
-        sizes[id(node)] = 1 + sum(_expanded_size(child, sizes, active) for child in children)
-        active.discard(id(node))
-    return sizes[id(node)]
 
 
 def _file_error(file: str, root: yaml.Node, err: ValidationError) -> StudyFileError:
@@ -625,8 +485,8 @@ def _file_error(file: str, root: yaml.Node, err: ValidationError) -> StudyFileEr
         if not any(len(other) > len(loc) and other[: len(loc)] == loc for other in locs)
     ]
     described = [_describe(error) for error in deepest]
-    located = [(_line_of(root, loc), _dotted(loc), problem) for loc, problem in described]
-    problems = tuple(_one_line(file, *item) for item in located)
+    located = [(line_of(root, loc), dotted(loc), problem) for loc, problem in described]
+    problems = tuple(one_line(file, *item) for item in located)
     return StudyFileError(file, *located[0], problems=problems)
 
 
@@ -649,7 +509,7 @@ def _describe(error: ErrorDetails) -> tuple[Loc, str]:
         return loc, "is required"
     message = re.sub(r"^\w+ should", "must", error["msg"])
     message = message.replace("valid tuple", "list").replace("valid dictionary", "mapping")
-    return loc, f"{message}, got {_shown(error['input'])}"
+    return loc, f"{message}, got {shown(error['input'])}"
 
 
 def _without_union_tags(loc: Loc) -> Loc:
@@ -660,44 +520,3 @@ def _without_union_tags(loc: Loc) -> Loc:
         )
 
     return tuple(step for i, step in enumerate(loc) if not (i and union_above(i)))
-
-
-def _line_of(root: yaml.Node, loc: Loc) -> int:
-    """1-based line of the deepest key or item of ``loc`` that the file has."""
-    node, line = root, root.start_mark.line + 1
-    for step in loc:
-        if isinstance(node, yaml.MappingNode):
-            pairs = [(k, v) for k, v in node.value if getattr(k, "value", None) == str(step)]
-            if not pairs:
-                break
-            key, node = pairs[-1]
-            line = key.start_mark.line + 1
-        elif isinstance(node, yaml.SequenceNode) and isinstance(step, int):
-            if not 0 <= step < len(node.value):
-                break
-            node = node.value[step]
-            line = node.start_mark.line + 1
-        else:
-            break
-    return line
-
-
-def _dotted(loc: Loc) -> str | None:
-    return ".".join(str(step) for step in loc) or None
-
-
-def _kind(value: Any) -> str:
-    if value is None:
-        return "empty"
-    if isinstance(value, Mapping):
-        return "a mapping"
-    if isinstance(value, list | tuple):
-        return "a list"
-    return f"a {type(value).__name__} ({value!r})"
-
-
-def _shown(value: Any) -> str:
-    if isinstance(value, Mapping | list | tuple):
-        return _kind(value)
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
