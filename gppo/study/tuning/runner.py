@@ -7,6 +7,7 @@ import fcntl
 import json
 import logging
 import multiprocessing
+import queue
 import time
 import warnings
 from collections.abc import Iterator, Mapping
@@ -114,8 +115,11 @@ def _run_workers(job: TuningJob, context: TrialContext, workers: int, events: Ev
     pending: set[Future[int]] = {pool.submit(_worker, job, context) for _ in range(workers)}
 
     def drain() -> None:
-        while not updates.empty():
-            events(updates.get())
+        while True:
+            try:
+                events(updates.get_nowait())
+            except queue.Empty:
+                return
 
     try:
         while pending:
