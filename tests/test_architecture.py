@@ -71,6 +71,20 @@ def _engine_files() -> list[Path]:
 
 ENGINE = _engine_files()
 NOT_CLI = sorted(p for p in PACKAGE.rglob("*.py") if p != PACKAGE / "cli.py")
+ANALYSIS = sorted((PACKAGE / "analysis").rglob("*.py"))
+#: Analysis reads only the tidy frames that gppo.study.results fills (DESIGN.md): never MLflow,
+#: the study runner, the CLI or the engine's training code.
+ANALYSIS_FORBIDDEN = (
+    *FORBIDDEN,
+    "torch",
+    "gpytorch",
+    "gppo.algorithms",
+    "gppo.models",
+    "gppo.envs",
+    "gppo.agent",
+    "gppo.evaluation",
+    "gppo.checkpoint",
+)
 
 
 def test_the_checks_see_the_engine() -> None:
@@ -78,6 +92,7 @@ def test_the_checks_see_the_engine() -> None:
     names = {p.relative_to(PACKAGE).as_posix() for p in ENGINE}
     assert {"algorithms/ppo.py", "envs/make.py", "models/mlp.py", "checkpoint.py"} <= names
     assert PACKAGE / "envs" / "make.py" in NOT_CLI
+    assert PACKAGE / "analysis" / "stats.py" in ANALYSIS
     assert (PACKAGE / "cli.py").exists()
 
 
@@ -114,6 +129,17 @@ def test_engine_imports_nothing_upstream(path: Path) -> None:
     """No engine module imports MLflow, Optuna, Ray, the study runner, analysis or the CLI."""
     names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
     bad = sorted(n for n in names if is_forbidden(n))
+    assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
+
+
+@pytest.mark.parametrize("path", ANALYSIS, ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_analysis_reads_only_the_frames(path: Path) -> None:
+    """Analysis imports neither MLflow, the runner, the CLI nor the engine's training code."""
+    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
+    own = {n for n in names if n == "gppo.analysis" or n.startswith("gppo.analysis.")}
+    bad = sorted(
+        n for n in names - own if any(n == f or n.startswith(f + ".") for f in ANALYSIS_FORBIDDEN)
+    )
     assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
 
 

@@ -1,0 +1,118 @@
+"""The tidy frames a report is computed from: what :mod:`gppo.study.results` reads from MLflow.
+
+Analysis reads only these frames (DESIGN.md: data flows one way), so a report can be computed
+from any source that fills them: an MLflow store, a copied study folder, a test's synthetic data.
+Every frame keys its rows by the cell: ``algorithm``, ``env``, ``train_perturbation`` (the
+dynamics trained under, canonical string) and ``seed``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import pandas as pd
+
+#: The columns that identify a cell (one training run) in every frame.
+CELL_KEYS = ("algorithm", "env", "train_perturbation", "seed")
+
+#: Columns of :attr:`StudyFrames.cells`, one row per planned cell.
+CELL_COLUMNS = (
+    "name",  # the plan's run name, gppo/Walker2d-v5/nominal/seed=2
+    *CELL_KEYS,
+    "config_hash",  # the plan's hash of the cell's resolved config
+    "status",  # FINISHED, FAILED, KILLED, RUNNING, SCHEDULED or missing (never run)
+    "run_id",  # the MLflow run used (the latest FINISHED one), or "" if none
+    "budget_unit",  # steps or episodes
+    "budget_amount",  # the training budget in that unit
+    "eval_episodes",  # planned final evaluation episodes per perturbation
+    "env_steps",  # env steps trained (NaN unless FINISHED)
+    "train_episodes",  # training episodes finished (NaN unless FINISHED)
+)
+
+#: Columns of :attr:`StudyFrames.final`, one row per FINISHED cell and evaluation perturbation.
+FINAL_COLUMNS = (
+    *CELL_KEYS,
+    "run_id",
+    "eval_perturbation",  # canonical string: nominal, gravity=0.5, gravity=moon, mass=1.2, ...
+    "gravity_scale",  # |g| / the env's default |g| for a pure vertical gravity change, else NaN
+    "return_mean",  # the final evaluation's mean return (MLflow final/<pert>/return_mean)
+    "return_std",  # its std over episodes (population std, ddof 0)
+    "length_mean",  # its mean episode length
+)
+
+#: Columns of :attr:`StudyFrames.episodes`, one row per final evaluation episode.
+EPISODE_COLUMNS = (*CELL_KEYS, "eval_perturbation", "episode", "return", "length")
+
+#: Columns of :attr:`StudyFrames.curves`, one row per point of a metric's training history.
+CURVE_COLUMNS = (
+    *CELL_KEYS,
+    "metric",  # train/episode_return, uncertainty/policy_std, calibration/value_90, ...
+    "env_steps",  # the env step the point was logged at
+    "episode",  # for train/episode_return: the episode's number (1, 2, ...); else NaN
+    "value",
+)
+
+#: Training metrics :attr:`StudyFrames.curves` holds.
+TRAIN_RETURN = "train/episode_return"
+GPPO_UNCERTAINTY = (
+    "uncertainty/policy_std",
+    "uncertainty/value_std",
+    "calibration/value_50",
+    "calibration/value_90",
+)
+
+
+def empty_frame(columns: Sequence[str]) -> pd.DataFrame:
+    """A frame with the given columns and no rows."""
+    return pd.DataFrame({column: pd.Series(dtype=object) for column in columns})
+
+
+@dataclass(frozen=True)
+class StudyFrames:
+    """One study's results as tidy frames, plus the order things are shown in.
+
+    Attributes:
+        study: the study's name.
+        cells: every planned cell with its status (:data:`CELL_COLUMNS`).
+        final: final evaluation summaries of FINISHED cells (:data:`FINAL_COLUMNS`).
+        episodes: per-episode final evaluation returns (:data:`EPISODE_COLUMNS`).
+        curves: training histories (:data:`CURVE_COLUMNS`).
+        algorithms, envs, train_perturbations, eval_perturbations: the study's own order.
+        provenance: what produced the numbers (config hash, commits, versions, run ids, store).
+        problems: one line per thing that could not be read (a missing metric or artifact).
+    """
+
+    study: str
+    cells: pd.DataFrame
+    final: pd.DataFrame
+    episodes: pd.DataFrame
+    curves: pd.DataFrame
+    algorithms: tuple[str, ...]
+    envs: tuple[str, ...]
+    train_perturbations: tuple[str, ...]
+    eval_perturbations: tuple[str, ...]
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+    problems: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name, columns in (
+            ("cells", CELL_COLUMNS),
+            ("final", FINAL_COLUMNS),
+            ("episodes", EPISODE_COLUMNS),
+            ("curves", CURVE_COLUMNS),
+        ):
+            missing = [c for c in columns if c not in getattr(self, name).columns]
+            if missing:
+                raise ValueError(f"StudyFrames.{name} lacks the columns {missing}")
+
+    @property
+    def finished(self) -> pd.DataFrame:
+        """The FINISHED cells."""
+        return self.cells[self.cells["status"] == "FINISHED"]
+
+    @property
+    def unfinished(self) -> pd.DataFrame:
+        """The planned cells without a FINISHED run (failed, killed, running or never run)."""
+        return self.cells[self.cells["status"] != "FINISHED"]

@@ -1,0 +1,166 @@
+"""Published results to set beside a study's own: the GPPO paper's tables (DESIGN.md).
+
+Cardenas-Cartagena and van der Lende, "Deep Gaussian Process Proximal Policy Optimization",
+arXiv 2511.18214 (Nov 2025): Walker2d-v5 for 10,000 episodes and Humanoid-v5 for 15,000, 3 seeds;
+a final IQM return with a 95% bootstrap CI (from only 100 bootstrap resamples), and an
+evaluation of 100 episodes as mean +/- std. Our numbers beside theirs are computed the way
+:mod:`gppo.analysis.summary` says, which is not necessarily their protocol: the report's text
+states the differences.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from gppo.analysis.settings import Settings
+from gppo.analysis.tables import EMPTY, Table, interval, plus_minus
+
+
+@dataclass(frozen=True)
+class PublishedCell:
+    """One algorithm on one environment as a paper reports it."""
+
+    env: str
+    algorithm: str
+    episodes: int  # training budget, episodes
+    seeds: int
+    iqm: float  # final IQM return
+    low: float  # its 95% CI
+    high: float
+    eval_mean: float  # evaluation return over eval_episodes episodes
+    eval_std: float
+    eval_episodes: int
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A publication's cells and how they were computed."""
+
+    name: str
+    citation: str
+    bootstrap_reps: int
+    cells: tuple[PublishedCell, ...]
+
+
+PAPER = Reference(
+    name="paper",
+    citation=(
+        "Cardenas-Cartagena and van der Lende, Deep Gaussian Process Proximal Policy "
+        "Optimization, arXiv 2511.18214 (2025)"
+    ),
+    bootstrap_reps=100,
+    cells=(
+        PublishedCell("Walker2d-v5", "ppo", 10_000, 3, 742.16, 686.7, 1081.7, 654.8, 117.3, 100),
+        PublishedCell(
+            "Walker2d-v5", "gppo", 10_000, 3, 2525.06, 2155.2, 2904.0, 1611.4, 686.1, 100
+        ),
+        PublishedCell("Humanoid-v5", "ppo", 15_000, 3, 349.64, 321.4, 377.5, 300.4, 78.1, 100),
+        PublishedCell("Humanoid-v5", "gppo", 15_000, 3, 248.43, 244.1, 252.6, 287.4, 20.9, 100),
+    ),
+)
+
+#: ``--compare`` targets by name.
+REFERENCES: Mapping[str, Reference] = {PAPER.name: PAPER}
+
+
+def overlaps(reference: Reference, algorithms: tuple[str, ...], envs: tuple[str, ...]) -> bool:
+    """Whether a study has any of the reference's (algorithm, environment) cells."""
+    return any(c.algorithm in algorithms and c.env in envs for c in reference.cells)
+
+
+def _ours(frame: pd.DataFrame, cell: PublishedCell) -> pd.Series | None:
+    """Our row for a published cell: same algorithm and env, trained under nominal dynamics."""
+    same_task = np.array(
+        [t.env == cell.env and t.train_perturbation == "nominal" for t in frame["task"]], bool
+    )
+    rows = frame[(frame["algorithm"] == cell.algorithm).to_numpy() & same_task]
+    return None if rows.empty else rows.iloc[0]
+
+
+def _triple(row: pd.Series | None, name: str) -> tuple[float, float, float]:
+    """``(point, low, high)`` of an estimate in a row of the final table, NaN without a row."""
+    if row is None:
+        return (float("nan"),) * 3
+    return float(row[name]), float(row[f"{name}_low"]), float(row[f"{name}_high"])
+
+
+def comparison_table(
+    reference: Reference,
+    final: pd.DataFrame,
+    evaluation: pd.DataFrame,
+    budgets: Mapping[str, str],
+    settings: Settings,
+) -> Table:
+    """The reference's cells with ours beside them.
+
+    Args:
+        reference: the publication.
+        final: :func:`gppo.analysis.summary.final_estimates`.
+        evaluation: :func:`gppo.analysis.summary.evaluation_summary`.
+        budgets: our training budget per env id, as text (``10000 episodes``).
+        settings: the estimates' settings (resamples, the end-of-training episodes).
+    """
+    nan = float("nan")
+    data, display = [], []
+    for cell in reference.cells:
+        ours, ev = _ours(final, cell), _ours(evaluation, cell)
+        runs = int(ours["runs"]) if ours is not None else 0
+        tail = _triple(ours, "tail_iqm")
+        iqm = _triple(ours, "iqm")
+        ev_mean = float(ev["mean"]) if ev is not None else nan
+        ev_std = float(ev["std"]) if ev is not None else nan
+        budget = budgets.get(cell.env, "")
+        data.append(
+            {
+                "env": cell.env,
+                "algorithm": cell.algorithm,
+                "paper_budget": f"{cell.episodes} episodes",
+                "our_budget": budget,
+                "paper_seeds": cell.seeds,
+                "our_runs": runs,
+                "paper_iqm": cell.iqm,
+                "paper_iqm_low": cell.low,
+                "paper_iqm_high": cell.high,
+                "our_tail_iqm": tail[0],
+                "our_tail_iqm_low": tail[1],
+                "our_tail_iqm_high": tail[2],
+                "our_eval_iqm": iqm[0],
+                "our_eval_iqm_low": iqm[1],
+                "our_eval_iqm_high": iqm[2],
+                "paper_eval_mean": cell.eval_mean,
+                "paper_eval_std": cell.eval_std,
+                "our_eval_mean": ev_mean,
+                "our_eval_std": ev_std,
+            }
+        )
+        no_run = "no run" if not runs else None
+        display.append(
+            {
+                "env": cell.env,
+                "algorithm": cell.algorithm,
+                "budget: paper / ours": f"{cell.episodes} episodes / {budget or EMPTY}",
+                "seeds: paper / ours": f"{cell.seeds} / {runs}",
+                "final IQM, paper": interval(cell.iqm, cell.low, cell.high, 2, 1),
+                f"IQM of the last {settings.tail_fraction:.0%} of training, ours": no_run
+                or interval(*tail, 2, 1),
+                "IQM of final evaluation, ours": no_run or interval(*iqm, 2, 1),
+                f"evaluation ({cell.eval_episodes} ep.), paper": plus_minus(
+                    cell.eval_mean, cell.eval_std
+                ),
+                "evaluation, ours": no_run or plus_minus(ev_mean, ev_std),
+            }
+        )
+    return Table(
+        "paper",
+        f"Beside the published values: {reference.citation}",
+        pd.DataFrame(data),
+        pd.DataFrame(display),
+        (
+            f"The paper's CIs come from {reference.bootstrap_reps} bootstrap resamples, ours from "
+            f"{settings.reps:,}.",
+        ),
+    )

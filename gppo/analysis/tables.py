@@ -1,0 +1,316 @@
+"""The report's tables: estimates formatted for reading, written as Markdown, LaTeX, HTML and CSV.
+
+A :class:`Table` holds the raw numbers (``data``, what the CSV gets, every digit) and the
+formatted cells (``display``, what Markdown, LaTeX and HTML get). Formatting is fixed-precision
+so that the same estimates give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import pandas as pd
+
+from gppo.analysis.scores import Matrix, Task
+
+#: Shown in a cell that has no value.
+EMPTY = "—"
+#: Marks a cell computed from fewer finished runs than planned.
+PARTIAL = "*"
+
+
+@dataclass(frozen=True)
+class Table:
+    """One table of the report.
+
+    Attributes:
+        name: the file stem (``final`` -> ``tables/final.md``, ``.tex``, ``.csv``).
+        title: a one-line caption.
+        data: the raw values, one column per quantity (the CSV).
+        display: the formatted cells, one string per cell.
+        notes: footnotes shown under the table.
+    """
+
+    name: str
+    title: str
+    data: pd.DataFrame
+    display: pd.DataFrame
+    notes: tuple[str, ...] = ()
+
+
+def number(value: float, digits: int = 1) -> str:
+    """``value`` with ``digits`` decimals, or :data:`EMPTY` for NaN."""
+    return EMPTY if value is None or math.isnan(value) else f"{value:.{digits}f}"
+
+
+def interval(
+    point: float, low: float, high: float, digits: int = 1, ci_digits: int | None = None
+) -> str:
+    """``742.16 [686.7, 1081.7]``, the paper's form (``ci_digits`` default ``digits``)."""
+    if math.isnan(point):
+        return EMPTY
+    ci = digits if ci_digits is None else ci_digits
+    return f"{number(point, digits)} [{number(low, ci)}, {number(high, ci)}]"
+
+
+def plus_minus(mean: float, std: float, digits: int = 1) -> str:
+    """``654.8 ± 117.3``."""
+    return EMPTY if math.isnan(mean) else f"{number(mean, digits)} ± {number(std, digits)}"
+
+
+def runs_cell(runs: int, planned: int) -> str:
+    """``3/3``, or ``2/3*`` when runs are missing."""
+    return f"{runs}/{planned}" + (PARTIAL if runs < planned else "")
+
+
+PARTIAL_NOTE = f"{PARTIAL} fewer finished runs than planned (see the list of runs not used)."
+
+
+def _csv_frame(data: pd.DataFrame) -> pd.DataFrame:
+    """The raw frame with each :class:`Task` split into ``env`` and ``train_perturbation``."""
+    if "task" not in data.columns or data.empty or not isinstance(data["task"].iloc[0], Task):
+        return data
+    out = data.copy()
+    at = out.columns.get_loc("task")
+    assert isinstance(at, int)
+    out.insert(at, "env", [t.env for t in data["task"]])
+    out.insert(at + 1, "train_perturbation", [t.train_perturbation for t in data["task"]])
+    return out.drop(columns=["task"])
+
+
+def final_table(final: pd.DataFrame) -> Table:
+    """Final performance per algorithm x task."""
+    has_gap = bool(final["og"].notna().any())
+    has_tail = bool(final["tail_iqm"].notna().any())
+    rows = []
+    for r in final.itertuples():
+        row = {
+            "algorithm": r.algorithm,
+            "task": r.label,
+            "runs": runs_cell(r.runs, r.planned),
+            "IQM [95% CI]": interval(r.iqm, r.iqm_low, r.iqm_high) if r.runs else "no finished run",
+            "mean [95% CI]": interval(r.mean, r.mean_low, r.mean_high),
+            "median [95% CI]": interval(r.median, r.median_low, r.median_high),
+        }
+        if has_gap:
+            row["optimality gap [95% CI]"] = interval(r.og, r.og_low, r.og_high)
+        if has_tail:
+            row["end-of-training IQM [95% CI]"] = interval(
+                r.tail_iqm, r.tail_iqm_low, r.tail_iqm_high
+            )
+        rows.append(row)
+    notes = [PARTIAL_NOTE] if any(final["runs"] < final["planned"]) else []
+    return Table(
+        "final",
+        "Final performance: IQM of the runs' final evaluation returns over seeds",
+        _csv_frame(final),
+        pd.DataFrame(rows),
+        tuple(notes),
+    )
+
+
+def aggregate_table(aggregate: pd.DataFrame, matrix: Matrix) -> Table:
+    """The normalised aggregates over tasks, per algorithm."""
+    names = {"median": "median", "iqm": "IQM", "mean": "mean", "og": "optimality gap"}
+    rows = []
+    for algorithm, group in aggregate.groupby("algorithm", sort=False):
+        row = {"algorithm": str(algorithm), "runs per task": str(int(group["runs"].iloc[0]))}
+        for g in group.itertuples():
+            row[f"{names[str(g.metric)]} [95% CI]"] = interval(g.point, g.low, g.high, 3)
+        rows.append(row)
+    notes = []
+    dropped = {a: n for a, n in matrix.dropped.items() if n}
+    if dropped:
+        left = ", ".join(f"{a}: {n}" for a, n in dropped.items())
+        notes.append(f"Runs left out to keep one run count per task ({left}).")
+    return Table(
+        "aggregate",
+        f"Aggregate over {len(matrix.tasks)} task{'' if len(matrix.tasks) == 1 else 's'} "
+        "(normalised scores)",
+        aggregate,
+        pd.DataFrame(rows),
+        tuple(notes),
+    )
+
+
+def evaluation_table(evaluation: pd.DataFrame, reference: str) -> Table:
+    """Evaluation mean ± std per algorithm x task, episodes of all seeds pooled."""
+    rows = []
+    for r in evaluation.itertuples():
+        episodes = EMPTY if math.isnan(r.episodes) else str(int(r.episodes))
+        rows.append(
+            {
+                "algorithm": r.algorithm,
+                "task": r.label,
+                "seeds": str(r.seeds),
+                "episodes": episodes,
+                f"return on {reference}, mean ± std": plus_minus(r.mean, r.std)
+                if r.seeds
+                else "no finished run",
+            }
+        )
+    notes = []
+    if (evaluation["source"] == "final metrics").any():
+        notes.append(
+            f"{EMPTY} episodes: evaluation.csv missing for a run; mean and std computed exactly "
+            "from the runs' final mean and std."
+        )
+    return Table(
+        "evaluation",
+        f"Evaluation on {reference} dynamics: mean ± std of the returns of all episodes",
+        _csv_frame(evaluation),
+        pd.DataFrame(rows),
+        tuple(notes),
+    )
+
+
+def robustness_table(robustness: pd.DataFrame, reference: str) -> Table:
+    """Return under each evaluation perturbation, with the change from the reference."""
+    rows = []
+    for r in robustness.itertuples():
+        change = EMPTY
+        if not math.isnan(r.change) and r.eval_perturbation != reference:
+            change = (
+                f"{r.change:+.1f} ({r.change_pct:+.1f}%)"
+                if math.isfinite(r.change_pct)
+                else f"{r.change:+.1f}"
+            )
+        rows.append(
+            {
+                "algorithm": r.algorithm,
+                "task": r.label,
+                "evaluated on": r.eval_perturbation,
+                "gravity scale": number(r.gravity_scale, 3),
+                "runs": str(r.runs),
+                "IQM [95% CI]": interval(r.iqm, r.low, r.high) if r.runs else "no finished run",
+                "mean ± std over seeds": plus_minus(r.mean, r.std),
+                f"IQM change from {reference}": change,
+            }
+        )
+    return Table(
+        "robustness",
+        "Robustness: final return under each evaluation perturbation",
+        _csv_frame(robustness),
+        pd.DataFrame(rows),
+    )
+
+
+def improvement_table(improvement: pd.DataFrame) -> Table:
+    """P(X > Y) for each pair of algorithms, per task and over all tasks."""
+    rows = [
+        {
+            "X": r.x,
+            "Y": r.y,
+            "task": r.task,
+            "P(X > Y) [95% CI]": interval(r.point, r.low, r.high, 2),
+            "runs X / Y": f"{r.runs_x} / {r.runs_y}",
+        }
+        for r in improvement.itertuples()
+    ]
+    return Table(
+        "improvement",
+        "Probability of improvement: P(a run of X scores above a run of Y)",
+        improvement,
+        pd.DataFrame(rows, columns=["X", "Y", "task", "P(X > Y) [95% CI]", "runs X / Y"]),
+    )
+
+
+def runs_table(cells: pd.DataFrame) -> Table:
+    """Every planned cell, its status and the MLflow run used."""
+    display = cells[["name", "status", "run_id", "config_hash"]].astype(str)
+    display = display.replace({"run_id": {"": EMPTY}})
+    return Table("runs", "Planned runs and the MLflow runs used", cells, display)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rendering
+# ---------------------------------------------------------------------------------------------
+
+
+def to_csv(table: Table) -> str:
+    """The raw values; floats in their shortest exact form."""
+    out = io.StringIO()
+    table.data.to_csv(out, index=False, lineterminator="\n")
+    return out.getvalue()
+
+
+def _md_cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(table: Table) -> str:
+    """A GitHub-flavoured Markdown table, with its notes below."""
+    columns = [str(c) for c in table.display.columns]
+    lines = [
+        "| " + " | ".join(_md_cell(c) for c in columns) + " |",
+        "|" + "|".join(" --- " for _ in columns) + "|",
+    ]
+    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in _rows(table)]
+    if table.display.empty:
+        lines.append("| " + " | ".join(EMPTY for _ in columns) + " |")
+    return "\n".join(lines + [""] + [f"{n}  " for n in table.notes]).rstrip() + "\n"
+
+
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "±": r"$\pm$",
+    "—": "--",
+    ">": r"$>$",
+}
+
+
+def latex_escape(text: str) -> str:
+    """Text with LaTeX's special characters escaped (and ± and — as LaTeX writes them)."""
+    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in str(text))
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs ``table`` environment (needs ``\\usepackage{booktabs}``)."""
+    columns = list(table.display.columns)
+    spec = "l" * min(2, len(columns)) + "r" * max(len(columns) - 2, 0)
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        rf"\caption{{{latex_escape(table.title)}}}",
+        rf"\label{{tab:{table.name}}}",
+        rf"\begin{{tabular}}{{{spec}}}",
+        r"\toprule",
+        " & ".join(latex_escape(str(c)) for c in columns) + r" \\",
+        r"\midrule",
+    ]
+    lines += [" & ".join(latex_escape(v) for v in row) + r" \\" for row in _rows(table)]
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    lines += [rf"\par\smallskip{{\footnotesize {latex_escape(n)}}}" for n in table.notes]
+    lines.append(r"\end{table}")
+    return "\n".join(lines) + "\n"
+
+
+def to_html(table: Table) -> str:
+    """An HTML ``<table>`` with a caption and its notes."""
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in table.display.columns)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in row) + "</tr>\n"
+        for row in _rows(table)
+    )
+    notes = "".join(f'<p class="note">{html.escape(n)}</p>\n' for n in table.notes)
+    return (
+        f"<table>\n<caption>{html.escape(table.title)}</caption>\n"
+        f"<thead><tr>{head}</tr></thead>\n<tbody>\n{body}</tbody>\n</table>\n{notes}"
+    )
+
+
+def _rows(table: Table) -> Sequence[list[str]]:
+    return [[str(v) for v in row] for row in table.display.itertuples(index=False)]

@@ -1,0 +1,287 @@
+"""The report's words: one paragraph per section saying what was computed, from what.
+
+Every number in the text comes from the frames, the options or the estimates, so the text is
+as reproducible as the tables (no dates, no timings).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from gppo.analysis.document import Section
+from gppo.analysis.figures import FigureFile
+from gppo.analysis.frames import StudyFrames
+from gppo.analysis.paper import Reference
+from gppo.analysis.scores import KNOWN_RETURN_RANGE, reference_perturbation, tasks
+from gppo.analysis.settings import Settings
+from gppo.analysis.summary import Estimates
+from gppo.analysis.tables import Table
+
+
+def plural(count: int, word: str) -> str:
+    """``1 task``, ``3 tasks``."""
+    return f"{count} {word}{'' if count == 1 else 's'}"
+
+
+def _ci(settings: Settings) -> str:
+    return (
+        f"{settings.confidence:.0%} percentile stratified-bootstrap CIs (rliable "
+        f"`get_interval_estimates`, runs resampled within each task) from {settings.reps:,} "
+        f"resamples, seeded from seed {settings.seed}"
+    )
+
+
+def _figs(drawn: Mapping[str, FigureFile], *names: str) -> tuple[FigureFile, ...]:
+    return tuple(drawn[n] for n in names if n in drawn)
+
+
+def _tabs(made: Mapping[str, Table], *names: str) -> tuple[Table, ...]:
+    return tuple(made[n] for n in names if n in made)
+
+
+def overview(frames: StudyFrames, settings: Settings) -> Section:
+    """What the study is, which runs are used, and how every number is computed."""
+    cells = frames.cells
+    seeds = cells["seed"].nunique()
+    used = len(frames.finished)
+    evaluation = frames.provenance.get("evaluation", {})
+    mode = "deterministic actions" if evaluation.get("deterministic", True) else "sampled actions"
+    episodes = int(cells["eval_episodes"].iloc[0])
+    ref = reference_perturbation(frames)
+    return Section(
+        "Overview",
+        (
+            f"Study `{frames.study}` (config hash `{frames.provenance.get('study_hash', '?')}`): "
+            f"{plural(len(cells), 'planned run')}, {plural(len(frames.algorithms), 'algorithm')} "
+            f"x {plural(len(tasks(frames)), 'task')} x {plural(seeds, 'seed')}; "
+            + (
+                "all finished and are used."
+                if used == len(cells)
+                else f"{used} finished and are used, {len(cells) - used} not (listed below)."
+            )
+            + " A task is an environment trained under one perturbation; a run is one seed of "
+            "one algorithm on one task.",
+            f"A run's final score is its final evaluation's mean return over {episodes} "
+            f"episodes on `{ref}` dynamics ({mode}), as logged in MLflow "
+            f"(`final/{ref.replace('=', ':')}/return_mean`). The IQM is the mean of the middle "
+            "50% of the scores (int(n/4) cut from each end; with 3 runs it is their mean). "
+            f"Intervals are {_ci(settings)}: the same data give the same digits.",
+        ),
+    )
+
+
+def runs_not_used(frames: StudyFrames) -> Section:
+    """The planned runs without a finished run, and anything that could not be read."""
+    missing = frames.unfinished
+    items = tuple(f"{r.status}: `{r.name}`" for r in missing.itertuples())
+    items += tuple(frames.problems)
+    text = (
+        "Every planned run finished and was read."
+        if not items
+        else f"{len(missing)} planned runs have no finished run with the current config hash "
+        "and are left out; the table cells they leave short are marked with * (fewer runs) or "
+        "say 'no finished run'. Everything else is computed from the runs that finished. "
+        "The full list of planned runs with their MLflow run ids is `tables/runs.csv`."
+    )
+    return Section("Runs not used", (text,), items=items)
+
+
+def final_performance(
+    frames: StudyFrames,
+    made: Mapping[str, Table],
+    drawn: Mapping[str, FigureFile],
+    settings: Settings,
+    est: Estimates,
+) -> Section:
+    """The final table, the aggregates and the profiles."""
+    known = sorted({t.env for t in tasks(frames) if t.env in KNOWN_RETURN_RANGE})
+    gap = (
+        f"The optimality gap (how far scores fall short of the best possible return, scores "
+        f"above it counting as it) applies only where that return is known ({', '.join(known)})."
+        if known
+        else "No task here has a known best return, so the optimality gap is not shown."
+    )
+    norm = (
+        "For the aggregates and the profiles each task's scores are normalised to [0, 1]: by "
+        "the known return range where there is one"
+        + (f" ({', '.join(known)}: 0 to {KNOWN_RETURN_RANGE[known[0]][1]:g})" if known else "")
+        + ", else by the lowest and highest final score of any run of the task in this study "
+        "(0: the study's worst run, 1: its best), so they compare algorithms within this study "
+        f"only. Aggregates are over the {plural(len(est.matrix.tasks), 'task')} that every "
+        "algorithm has runs of (with one task they are its scores on the normalised scale); "
+        "rliable's median and mean are over per-task means, its IQM over all runs x tasks."
+    )
+    return Section(
+        "Final performance",
+        (
+            "Per algorithm and task: IQM, mean and median of the runs' final scores over seeds "
+            f"(the median is over runs), with {settings.confidence:.0%} CIs. {gap} The "
+            "end-of-training IQM is over each run's mean return of the training episodes that "
+            f"ended in the last {settings.tail_fraction:.0%} of its budget (its last episode "
+            "if none did).",
+            norm,
+        ),
+        _tabs(made, "final", "aggregate"),
+        _figs(drawn, "aggregate", "profiles"),
+    )
+
+
+def evaluation(frames: StudyFrames, made: Mapping[str, Table]) -> Section:
+    """Mean ± std over the evaluation episodes."""
+    episodes = int(frames.cells["eval_episodes"].iloc[0])
+    ref = reference_perturbation(frames)
+    return Section(
+        f"Evaluation over {episodes} episodes",
+        (
+            f"Mean ± std of the returns of every final evaluation episode on `{ref}`, the "
+            f"episodes of all seeds pooled ({episodes} per run, read from each run's "
+            "`evaluation.csv`), as the paper reports its evaluation; std is the population std "
+            "(ddof 0).",
+        ),
+        _tabs(made, "evaluation"),
+    )
+
+
+def robustness(
+    frames: StudyFrames, made: Mapping[str, Table], drawn: Mapping[str, FigureFile]
+) -> Section:
+    """The robustness table and curves."""
+    ref = reference_perturbation(frames)
+    others = [
+        p
+        for p in frames.eval_perturbations
+        if not frames.final[frames.final["eval_perturbation"] == p]["gravity_scale"].notna().any()
+    ]
+    figure = (
+        "The figure plots the IQM against the gravity scale for the perturbations that only "
+        "change vertical gravity (Moon: 1.62/9.81 = 0.165 on MuJoCo tasks)"
+        + (f"; {', '.join(others)} appear in the table only." if others else ".")
+        if "robustness" in drawn
+        else "With fewer than two gravity settings evaluated there is no robustness curve."
+    )
+    return Section(
+        "Robustness",
+        (
+            "Every trained model is evaluated on each evaluation perturbation "
+            f"({', '.join(frames.eval_perturbations)}). Per perturbation: the IQM of the runs' "
+            "final mean returns with its CI, their mean ± std over seeds, and the change of the "
+            f"IQM from `{ref}` (point estimates, absolute and relative). {figure}",
+        ),
+        _tabs(made, "robustness"),
+        _figs(drawn, "robustness"),
+    )
+
+
+def improvement(made: Mapping[str, Table], drawn: Mapping[str, FigureFile]) -> Section:
+    """Probability of improvement."""
+    return Section(
+        "Probability of improvement",
+        (
+            "P(X > Y): the probability that a run of X scores above a run of Y on the same task "
+            "(ties count half: the Mann-Whitney U statistic over n_X n_Y), per task and "
+            "averaged over the tasks both have runs of, with CIs from resampling each "
+            "algorithm's runs independently within each task. 0.5 means no difference; P(Y > X) "
+            "is 1 - P(X > Y).",
+        ),
+        _tabs(made, "improvement"),
+        _figs(drawn, "improvement"),
+    )
+
+
+def curves(settings: Settings, drawn: Mapping[str, FigureFile], gppo: bool) -> Section:
+    """Learning curves and GPPO's uncertainty."""
+    reps = min(settings.curve_reps, settings.reps)
+    paragraphs = [
+        "IQM over seeds of the training episode returns, against episodes where the task's "
+        "budget counts episodes and against env steps otherwise. Each run's returns are "
+        f"averaged within {settings.curve_points} equal bins up to the shortest run's end; the "
+        f"bands are {settings.confidence:.0%} CIs from {reps:,} resamples per point "
+        "(`tables/curves.csv` holds every point)."
+    ]
+    if gppo:
+        paragraphs.append(
+            "GPPO's uncertainty over training, on each rollout before the update that uses it: "
+            "the mean predictive std of the action mixture and of the value mixture (return "
+            "units), and the value calibration, the share of value targets inside the central "
+            "50% and 90% predictive intervals (calibrated: 0.5 and 0.9). IQM over seeds, with "
+            "bands as above."
+        )
+    return Section(
+        "Learning curves",
+        tuple(paragraphs),
+        (),
+        _figs(drawn, "learning_curves", "gppo_uncertainty"),
+    )
+
+
+def comparison(
+    reference: Reference, frames: StudyFrames, made: Mapping[str, Table], settings: Settings
+) -> Section:
+    """The published values beside ours, and what differs."""
+    episodes = int(frames.cells["eval_episodes"].iloc[0])
+    return Section(
+        "Beside the paper",
+        (
+            f"The published values of {reference.citation} beside ours for the same cells "
+            "(our runs of that algorithm and environment trained under nominal dynamics).",
+            "The protocols differ, so read the columns as context, not as a replication. The "
+            "paper's final IQM is over training returns at the end of training, 3 seeds, with a "
+            f"CI from {reference.bootstrap_reps} bootstrap resamples. Beside it are two of ours: "
+            "the IQM over seeds of each run's mean return of the training episodes in the last "
+            f"{settings.tail_fraction:.0%} of its budget (the nearest to theirs), and the IQM of "
+            "the final evaluation "
+            f"({episodes} episodes), both with {settings.reps:,}-resample CIs. Their evaluation "
+            "reports the mean ± std of 100 episodes (our sources do not say of which seeds or "
+            "checkpoint); ours pools all final-evaluation episodes of all seeds. Budgets and "
+            "seed counts are in the table. Our GPPO also differs from the authors' code where "
+            "DESIGN.md lists their quirks (one mixture component per env and step, actions with "
+            "the likelihood noise, the KL counted once, truncation bootstrapped).",
+        ),
+        _tabs(made, "paper"),
+    )
+
+
+def provenance(frames: StudyFrames) -> Section:
+    """What produced the numbers."""
+    p: Mapping[str, Any] = frames.provenance
+    versions = p.get("run_versions", {})
+    items = (
+        f"study config hash `{p.get('study_hash', '?')}` over the {p.get('planned_runs', '?')} "
+        "planned runs' config hashes",
+        f"MLflow store `{p.get('tracking_uri', '?')}`",
+        "git commit of the runs: "
+        + ", ".join(f"`{c}`" for c in p.get("git_commits", []))
+        + f" (dirty: {', '.join(p.get('git_dirty', []))})",
+        "python of the runs: " + ", ".join(p.get("python", [])),
+        "packages of the runs: " + "; ".join(f"{k} {', '.join(v)}" for k, v in versions.items()),
+        "report computed with: "
+        + "; ".join(f"{k} {v}" for k, v in p.get("report_versions", {}).items())
+        + f" at commit `{p.get('report_git_commit', '?')}`",
+        "MLflow run ids of every planned run: `tables/runs.csv` and `provenance.json`",
+    )
+    return Section("Provenance", (), (), (), items)
+
+
+def sections(
+    frames: StudyFrames,
+    est: Estimates,
+    made: Mapping[str, Table],
+    drawn: Mapping[str, FigureFile],
+    settings: Settings,
+    reference: Reference | None,
+) -> Sequence[Section]:
+    """The report's sections in reading order."""
+    out = [
+        overview(frames, settings),
+        runs_not_used(frames),
+        final_performance(frames, made, drawn, settings, est),
+        evaluation(frames, made),
+        robustness(frames, made, drawn),
+        improvement(made, drawn),
+        curves(settings, drawn, "gppo_uncertainty" in drawn),
+    ]
+    if reference is not None:
+        out.append(comparison(reference, frames, made, settings))
+    out.append(provenance(frames))
+    return out

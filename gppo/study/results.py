@@ -1,0 +1,359 @@
+"""A study's runs in MLflow as tidy pandas frames: the one reader of MLflow on the report path.
+
+Runs are selected by the *current* plan's config hashes (issue 6): the runner keeps FINISHED
+runs of older configs of a cell, so a cell's result is the latest FINISHED run whose
+``gppo.config_hash`` tag is the plan's hash for it; planned cells without one are listed with
+the status of their latest attempt (FAILED, KILLED, RUNNING) or as ``missing``.
+
+What is read per FINISHED run: the final evaluation summaries (``final/<pert>/return_mean``,
+``return_std``, ``length_mean``) from the run's latest metrics; the per-episode final returns
+from its ``evaluation.csv`` artifact (or, if that cannot be read, nothing per episode and a
+problem noted); the training returns' history ``train/episode_return`` (one point per episode,
+in order, so a point's position is its episode number); and for GPPO the uncertainty and
+calibration histories. Artifacts of a sqlite store are read from the study folder next to the
+database, so a study folder copied elsewhere reports offline, with the same numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import logging
+import math
+import tempfile
+from collections.abc import Callable, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+from urllib.parse import unquote, urlparse
+
+import pandas as pd
+from mlflow.entities import Run
+
+from gppo.analysis.frames import (
+    CELL_COLUMNS,
+    CURVE_COLUMNS,
+    EPISODE_COLUMNS,
+    FINAL_COLUMNS,
+    GPPO_UNCERTAINTY,
+    TRAIN_RETURN,
+    StudyFrames,
+    empty_frame,
+)
+from gppo.envs.perturbations import GRAVITY_KWARG_ENVS, Gravity, parse_perturbation
+from gppo.errors import UsageError
+from gppo.study.plan import Plan, RunSpec, canonical_json
+from gppo.study.runner import HASH, ROLE, git_provenance
+from gppo.study.spec import StudySpec
+from gppo.study.tracking import TAG_PREFIX, Store, metric_key, sqlite_path
+
+log = logging.getLogger(__name__)
+
+#: ``on_stage(message)``: hears what is being read, a line per stage (the CLI prints it).
+StageSink = Callable[[str], None]
+#: MuJoCo's default gravity magnitude, m/s^2: every Gymnasium MuJoCo task uses (0, 0, -9.81).
+MUJOCO_GRAVITY = 9.81
+#: Packages whose versions decide the report's statistics (the runs' own are in their tags).
+REPORT_PACKAGES = ("gppo-study", "rliable", "arch", "numpy", "scipy", "pandas", "matplotlib")
+#: The final evaluation's summary metrics of each perturbation: ``final/<pert>/<stat>``.
+_FINAL_STATS = ("return_mean", "return_std", "length_mean")
+
+
+def resolve_store(spec: StudySpec, store: str | None) -> str:
+    """The MLflow URI to read: ``store`` (a study folder, a ``.db`` file or a URI) or the
+    study's own.
+
+    Raises:
+        UsageError: ``store`` is a path that does not exist.
+    """
+    if store is None:
+        return spec.tracking_uri
+    if "://" in store:
+        return store
+    path = Path(store)
+    if path.is_dir():
+        path = path / "mlflow.db"
+    if not path.is_file():
+        raise UsageError(f"--store {store}: no MLflow sqlite store there (expected mlflow.db)")
+    return f"sqlite:///{path.resolve().as_posix()}"
+
+
+def gravity_scale(env_id: str, text: str) -> float:
+    """The gravity magnitude of a perturbation relative to the env's default, for the
+    robustness curves: 1.0 for ``nominal``, 0.5 for ``gravity=0.5``, 1.62/9.81 for
+    ``gravity=moon`` on a MuJoCo task; NaN if the perturbation is not a pure change of
+    vertical gravity (mass, friction, a tilted vector)."""
+    perturbation = parse_perturbation(text)
+    if perturbation.is_nominal:
+        return 1.0
+    gravity = perturbation.get(Gravity)
+    if gravity is None or len(perturbation.items) != 1:
+        return math.nan
+    assert isinstance(gravity, Gravity)
+    if gravity.scale is not None:
+        return gravity.scale
+    assert gravity.vector is not None
+    gx, gy, gz = gravity.vector
+    if gx != 0 or gy != 0 or gz >= 0:
+        return math.nan
+    default = GRAVITY_KWARG_ENVS.get(env_id, ("", MUJOCO_GRAVITY))[1]
+    return -gz / default
+
+
+def study_hash(plan: Plan) -> str:
+    """One hash for the whole study: of its cells' config hashes, sorted (16 hex digits)."""
+    text = canonical_json(sorted(plan.hashes))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _pick(runs: list[Run]) -> tuple[str, Run | None]:
+    """A cell's status and the run that holds its result (the latest FINISHED, if any)."""
+    if not runs:
+        return "missing", None
+    finished = [r for r in runs if r.info.status == "FINISHED"]
+    if finished:
+        return "FINISHED", max(finished, key=lambda r: r.info.start_time or 0)
+    latest = max(runs, key=lambda r: r.info.start_time or 0)
+    return str(latest.info.status), None
+
+
+class _Reader:
+    """Reads the selected runs' metrics, histories and artifacts into rows."""
+
+    def __init__(self, store: Store, experiment_artifacts: str) -> None:
+        self.store = store
+        self.db = sqlite_path(store.uri)
+        self.experiment_artifacts = experiment_artifacts.rstrip("/")
+        self.problems: list[str] = []
+
+    def history(self, run: Run, key: str) -> list[tuple[int, int, float]]:
+        """``(step, timestamp, value)`` of every point of a metric, in logging order."""
+        points = self.store.call(self.store.client.get_metric_history, run.info.run_id, key)
+        return sorted((int(m.step), int(m.timestamp), float(m.value)) for m in points)
+
+    def artifact_text(self, run: Run, name: str) -> str | None:
+        """A run's text artifact, or None if it cannot be read."""
+        local = self._local_artifact_dir(run)
+        try:
+            if local is not None:
+                return (local / name).read_text(encoding="utf-8")
+            with tempfile.TemporaryDirectory() as tmp:
+                path = self.store.call(
+                    self.store.client.download_artifacts, run.info.run_id, name, tmp
+                )
+                return Path(path).read_text(encoding="utf-8")
+        except Exception as err:  # a missing or unreadable artifact costs its rows, not the report
+            log.debug("cannot read %s of run %s: %s", name, run.info.run_id, err)
+            return None
+
+    def _local_artifact_dir(self, run: Run) -> Path | None:
+        """The run's artifact folder on this disk, for a sqlite store's file artifacts.
+
+        A study folder copied elsewhere keeps the absolute artifact paths of its old place in
+        the database, so a path that does not exist is looked up again under the folder of
+        the database, where the runner keeps artifacts (``<output>/artifacts``)."""
+        uri = run.info.artifact_uri or ""
+        parsed = urlparse(uri)
+        if parsed.scheme not in ("file", "") or self.db is None:
+            return None
+        path = Path(unquote(parsed.path))
+        if path.exists():
+            return path
+        base = urlparse(self.experiment_artifacts)
+        prefix = unquote(base.path).rstrip("/") + "/"
+        relative = unquote(parsed.path)
+        if relative.startswith(prefix):
+            return self.db.parent / "artifacts" / relative[len(prefix) :]
+        return path
+
+
+def _cell_row(run: RunSpec, status: str, picked: Run | None) -> dict[str, Any]:
+    metrics = picked.data.metrics if picked is not None else {}
+    return {
+        "name": run.name,
+        "algorithm": run.algorithm,
+        "env": run.env_id,
+        "train_perturbation": run.perturbation,
+        "seed": run.seed,
+        "config_hash": run.config_hash,
+        "status": status,
+        "run_id": picked.info.run_id if picked is not None else "",
+        "budget_unit": run.budget_unit,
+        "budget_amount": run.budget_amount,
+        "eval_episodes": run.evaluation.episodes,
+        "env_steps": metrics.get("train/env_steps", math.nan),
+        "train_episodes": metrics.get("train/total_episodes", math.nan),
+    }
+
+
+def _keys(run: RunSpec) -> dict[str, Any]:
+    return {
+        "algorithm": run.algorithm,
+        "env": run.env_id,
+        "train_perturbation": run.perturbation,
+        "seed": run.seed,
+    }
+
+
+def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, Any]]:
+    rows = []
+    metrics = picked.data.metrics
+    for text in run.eval_perturbations:
+        values = {s: metrics.get(metric_key("final", text, s), math.nan) for s in _FINAL_STATS}
+        if math.isnan(values["return_mean"]):
+            key = metric_key("final", text, "return_mean")
+            reader.problems.append(f"run {run.name} ({picked.info.run_id}) has no metric {key}")
+            continue
+        rows.append(
+            {
+                **_keys(run),
+                "run_id": picked.info.run_id,
+                "eval_perturbation": text,
+                "gravity_scale": gravity_scale(run.env_id, text),
+                **values,
+            }
+        )
+    return rows
+
+
+def _episode_frame(run: RunSpec, picked: Run, reader: _Reader) -> pd.DataFrame | None:
+    text = reader.artifact_text(picked, "evaluation.csv")
+    if text is None:
+        reader.problems.append(
+            f"run {run.name} ({picked.info.run_id}): evaluation.csv could not be read; "
+            "its per-episode returns are left out"
+        )
+        return None
+    frame = pd.read_csv(io.StringIO(text), dtype={"perturbation": str})
+    frame = frame.rename(columns={"perturbation": "eval_perturbation"})
+    for key, value in _keys(run).items():
+        frame[key] = value
+    return frame[list(EPISODE_COLUMNS)]
+
+
+def _curve_frames(run: RunSpec, picked: Run, reader: _Reader) -> list[pd.DataFrame]:
+    keys = [TRAIN_RETURN, *(GPPO_UNCERTAINTY if run.algorithm == "gppo" else ())]
+    out = []
+    for key in keys:
+        points = reader.history(picked, key)
+        if not points:
+            continue
+        steps, _, values = zip(*points, strict=True)
+        frame = pd.DataFrame({"env_steps": steps, "value": values})
+        frame["episode"] = range(1, len(frame) + 1) if key == TRAIN_RETURN else math.nan
+        frame["metric"] = key
+        for name, value in _keys(run).items():
+            frame[name] = value
+        out.append(frame[list(CURVE_COLUMNS)])
+    return out
+
+
+def _concat(frames: Sequence[pd.DataFrame], columns: Sequence[str]) -> pd.DataFrame:
+    return pd.concat(frames, ignore_index=True) if frames else empty_frame(columns)
+
+
+def _versions(picked: Sequence[Run]) -> dict[str, list[str]]:
+    prefix = f"{TAG_PREFIX}version."
+    out: dict[str, set[str]] = {}
+    for run in picked:
+        for tag, value in run.data.tags.items():
+            if tag.startswith(prefix):
+                out.setdefault(tag[len(prefix) :], set()).add(value)
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
+
+def _report_versions() -> dict[str, str]:
+    out = {}
+    for name in REPORT_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+def _provenance(
+    spec: StudySpec, plan: Plan, uri: str, cells: pd.DataFrame, picked: Sequence[Run]
+) -> dict[str, Any]:
+    def tag_values(name: str) -> list[str]:
+        return sorted({r.data.tags.get(f"{TAG_PREFIX}{name}", "unknown") for r in picked})
+
+    return {
+        "study": spec.name,
+        "study_hash": study_hash(plan),
+        "planned_runs": len(plan.runs),
+        "evaluation": spec.evaluation.model_dump(mode="json"),
+        "tracking_uri": uri,
+        "git_commits": tag_values("git_commit"),
+        "git_dirty": tag_values("git_dirty"),
+        "python": tag_values("python"),
+        "run_versions": _versions(picked),
+        "report_versions": _report_versions(),
+        "report_git_commit": git_provenance()["git_commit"],
+        "runs": [
+            {"name": row.name, "status": row.status, "run_id": row.run_id}
+            for row in cells.itertuples()
+        ],
+    }
+
+
+def load_results(
+    spec: StudySpec, plan: Plan, uri: str | None = None, on_stage: StageSink | None = None
+) -> StudyFrames:
+    """Read a study's results from MLflow into :class:`~gppo.analysis.frames.StudyFrames`.
+
+    Args:
+        spec: the study.
+        plan: its expansion; cells are matched by config hash.
+        uri: the store to read (default: the study's ``tracking_uri``). A sqlite store that
+            does not exist is read as empty; it is not created.
+        on_stage: hears a line per stage.
+    """
+    uri = uri or spec.tracking_uri
+    say = on_stage or (lambda message: None)
+    db = sqlite_path(uri)
+    experiment = None
+    store: Store | None = None
+    if db is None or db.is_file():
+        store = Store(uri)
+        experiment = store.call(store.client.get_experiment_by_name, spec.name)
+    grouped: dict[str, list[Run]] = {}
+    if store is not None and experiment is not None:
+        say(f"searching {uri} for the runs of study {spec.name!r}")
+        for run in store.runs(str(experiment.experiment_id), f"tags.`{ROLE}` = 'cell'"):
+            grouped.setdefault(run.data.tags.get(HASH, ""), []).append(run)
+    picks = [(cell, *_pick(grouped.get(cell.config_hash, []))) for cell in plan.runs]
+    cells = pd.DataFrame(
+        [_cell_row(cell, status, picked) for cell, status, picked in picks],
+        columns=list(CELL_COLUMNS),
+    )
+    finished = [(cell, picked) for cell, _, picked in picks if picked is not None]
+    final_rows: list[dict[str, Any]] = []
+    episodes: list[pd.DataFrame] = []
+    curves: list[pd.DataFrame] = []
+    problems: list[str] = []
+    if store is not None and experiment is not None and finished:
+        reader = _Reader(store, str(experiment.artifact_location))
+        say(f"reading {len(finished)} finished runs of {len(plan.runs)} planned")
+        for i, (cell, picked) in enumerate(finished, 1):
+            final_rows += _final_rows(cell, picked, reader)
+            frame = _episode_frame(cell, picked, reader)
+            if frame is not None:
+                episodes.append(frame)
+            curves += _curve_frames(cell, picked, reader)
+            if i % 50 == 0 and i < len(finished):
+                say(f"  {i}/{len(finished)} runs read")
+        problems = reader.problems
+    return StudyFrames(
+        study=spec.name,
+        cells=cells,
+        final=pd.DataFrame(final_rows, columns=list(FINAL_COLUMNS)),
+        episodes=_concat(episodes, EPISODE_COLUMNS),
+        curves=_concat(curves, CURVE_COLUMNS),
+        algorithms=tuple(a.name for a in spec.algorithms),
+        envs=tuple(e.id for e in spec.environments),
+        train_perturbations=spec.perturbations.train,
+        eval_perturbations=spec.perturbations.evaluate,
+        provenance=_provenance(spec, plan, uri, cells, [p for _, p in finished]),
+        problems=tuple(problems),
+    )

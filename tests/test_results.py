@@ -1,0 +1,270 @@
+"""Reading a study's runs from MLflow into tidy frames (gppo.study.results), on real sqlite stores.
+
+:func:`write_synthetic_study` builds a study file and a store that looks like a finished
+``gppo-study run`` of it (the plan's runs with the runner's tags, metrics and artifacts) in a
+second instead of hours; the report tests and ``benchmarks/report_speed.py`` use it too.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import shutil
+import time
+from collections.abc import Collection, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mlflow.entities import Metric
+
+from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
+from gppo.study.cell import TrackingContext, flatten, run_tags
+from gppo.study.plan import RunSpec, expand
+from gppo.study.results import gravity_scale, load_results, resolve_store, study_hash
+from gppo.study.runner import ROLE
+from gppo.study.spec import load_study
+from gppo.study.tracking import Store, metric_key
+
+#: How good each algorithm is in the synthetic data (mean final return as a fraction of 1000).
+_SKILL = {"gppo": 0.8, "ppo": 0.6, "ddpg": 0.4}
+
+
+def write_study_file(
+    root: Path,
+    algorithms: Sequence[str] = ("gppo", "ppo"),
+    envs: Sequence[str] = ("InvertedPendulum-v5",),
+    train: Sequence[str] = ("nominal",),
+    evaluate: Sequence[str] = ("nominal", "gravity=0.5", "gravity=1.5"),
+    seeds: int = 3,
+    eval_episodes: int = 10,
+    steps: int = 10_000,
+) -> Path:
+    """A study file for the synthetic store (output ``root/out``), as a researcher writes it."""
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / "study.yaml"
+    path.write_text(
+        "name: synthetic\n"
+        f"output: {root / 'out'}\n"
+        f"seeds: {seeds}\n"
+        "algorithms:\n" + "".join(f"  - name: {a}\n" for a in algorithms) + "environments:\n"
+        "" + "".join(f"  - {{id: {e}, steps: {steps}}}\n" for e in envs) + "perturbations:\n"
+        f"  train: [{', '.join(train)}]\n"
+        f"  evaluate: [{', '.join(evaluate)}]\n"
+        f"evaluation: {{episodes: {eval_episodes}}}\n"
+    )
+    return path
+
+
+def _rng(run: RunSpec) -> np.random.Generator:
+    digest = hashlib.sha256(run.name.encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+def _run_data(
+    run: RunSpec, train_episodes: int, curve_points: int
+) -> tuple[list[Metric], str, float]:
+    """Metrics and evaluation.csv of one synthetic run; returns (metrics, csv, nominal mean)."""
+    rng = _rng(run)
+    skill = _SKILL.get(run.algorithm, 0.5) * (0.9 if run.perturbation != "nominal" else 1.0)
+    steps = run.budget_amount
+    stamp = 1_700_000_000_000
+    metrics: list[Metric] = []
+    ends = np.sort(rng.integers(1, steps, size=train_episodes))
+    progress = np.linspace(0.05, 1.0, train_episodes)
+    returns = 1000 * skill * progress + rng.normal(0, 40, train_episodes)
+    for i, (end, value) in enumerate(zip(ends, returns, strict=True)):
+        metrics.append(Metric(TRAIN_RETURN, float(value), stamp + i, int(end)))
+    if run.algorithm == "gppo":
+        for j, key in enumerate(GPPO_UNCERTAINTY):
+            for k, step in enumerate(np.linspace(steps / curve_points, steps, curve_points)):
+                value = 0.9 - 0.4 * k / curve_points if j < 2 else 0.5 + 0.4 * (j - 2)
+                metrics.append(Metric(key, value + rng.normal(0, 0.01), stamp + k, int(step)))
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["perturbation", "episode", "return", "length"])
+    nominal = math.nan
+    for text in run.eval_perturbations:
+        scale = gravity_scale(run.env_id, text)
+        shift = 1.0 if math.isnan(scale) else 1.0 - 0.3 * abs(1.0 - scale)
+        ep = 1000 * skill * shift + rng.normal(0, 50, run.evaluation.episodes)
+        lengths = rng.integers(100, 1000, run.evaluation.episodes)
+        for i, (r, n) in enumerate(zip(ep, lengths, strict=True)):
+            writer.writerow([text, i, repr(float(r)), int(n)])
+        for stat, value in (
+            ("return_mean", ep.mean()),
+            ("return_std", ep.std()),
+            ("length_mean", lengths.mean()),
+        ):
+            metrics.append(Metric(metric_key("final", text, stat), float(value), stamp, steps))
+        if text == "nominal":
+            nominal = float(ep.mean())
+    metrics.append(Metric("train/env_steps", float(steps), stamp, steps))
+    metrics.append(Metric("train/total_episodes", float(train_episodes), stamp, steps))
+    return metrics, out.getvalue(), nominal
+
+
+def write_synthetic_study(
+    root: Path,
+    *,
+    skip: Collection[str] = (),
+    fail: Collection[str] = (),
+    train_episodes: int = 40,
+    curve_points: int = 10,
+    **study: object,
+) -> Path:
+    """A study file plus a store holding one FINISHED run per cell, as the runner leaves it.
+
+    Args:
+        root: folder for ``study.yaml`` and the study's output ``out/``.
+        skip: run names never run (missing cells).
+        fail: run names whose only run FAILED (partial metrics, no evaluation).
+        train_episodes: training episodes logged per run.
+        curve_points: points of each GPPO uncertainty history.
+        **study: :func:`write_study_file`'s arguments.
+    """
+    path = write_study_file(root, **study)  # type: ignore[arg-type]
+    spec = load_study(path)
+    plan = expand(spec)
+    store = Store(spec.tracking_uri)
+    artifacts = (Path(spec.output).resolve() / "artifacts").as_uri()
+    experiment = store.experiment(spec.name, artifacts)
+    parent = store.client.create_run(experiment, tags={ROLE: "study"}, run_name=spec.name)
+    provenance = {"git_commit": "0" * 40, "git_dirty": "False", "study": spec.name}
+    context = TrackingContext(store.uri, experiment, parent.info.run_id, provenance)
+    for run in plan.runs:
+        if run.name in skip:
+            continue
+        created = store.client.create_run(
+            experiment, tags=run_tags(run, context), run_name=run.name
+        )
+        run_id = created.info.run_id
+        metrics, evaluation, _ = _run_data(run, train_episodes, curve_points)
+        spec_dict = run.to_dict()
+        params = flatten("", {"config": run.config, "budget": spec_dict["budget"]})
+        if run.name in fail:
+            store.log_batch(run_id, metrics[: train_episodes // 2], params)
+            store.client.set_terminated(run_id, "FAILED")
+            continue
+        store.log_batch(run_id, metrics, params)
+        store.client.log_text(run_id, json.dumps(spec_dict), "config.json")
+        store.client.log_text(run_id, evaluation, "evaluation.csv")
+        store.client.set_terminated(run_id, "FINISHED")
+    store.client.set_terminated(parent.info.run_id, "FINISHED")
+    return path
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """2 algorithms x 1 env x 3 seeds, every cell FINISHED."""
+    return write_synthetic_study(tmp_path_factory.mktemp("synthetic"))
+
+
+def test_every_finished_cell_is_read(synthetic: Path) -> None:
+    spec = load_study(synthetic)
+    plan = expand(spec)
+    frames = load_results(spec, plan)
+    assert list(frames.cells["name"]) == [r.name for r in plan.runs]
+    assert set(frames.cells["status"]) == {"FINISHED"}
+    assert len(frames.final) == 6 * 3  # cells x eval perturbations
+    assert len(frames.episodes) == 6 * 3 * 10
+    returns = frames.curves[frames.curves["metric"] == TRAIN_RETURN]
+    assert len(returns) == 6 * 40
+    first = returns[returns["seed"] == 0].groupby("algorithm")["episode"].agg(["min", "max"])
+    assert first.to_dict("list") == {"min": [1, 1], "max": [40, 40]}
+    gppo_keys = set(frames.curves[frames.curves["algorithm"] == "gppo"]["metric"])
+    assert gppo_keys == {TRAIN_RETURN, *GPPO_UNCERTAINTY}
+    assert set(frames.curves[frames.curves["algorithm"] == "ppo"]["metric"]) == {TRAIN_RETURN}
+    assert frames.problems == ()
+    assert frames.provenance["study_hash"] == study_hash(plan)
+    assert len(frames.provenance["runs"]) == 6
+
+
+def test_final_means_match_the_per_episode_returns(synthetic: Path) -> None:
+    spec = load_study(synthetic)
+    frames = load_results(spec, expand(spec))
+    pooled = frames.episodes.groupby(["algorithm", "seed", "eval_perturbation"])["return"]
+    merged = frames.final.set_index(["algorithm", "seed", "eval_perturbation"]).join(
+        pooled.agg(["mean", "std"]).rename(columns={"std": "sample_std"})
+    )
+    np.testing.assert_allclose(merged["return_mean"], merged["mean"], rtol=1e-12)
+
+
+def test_runs_of_an_older_config_and_unfinished_attempts_are_not_used(tmp_path: Path) -> None:
+    """The plan's hashes select the runs: a changed config reads as missing, not as the old run."""
+    path = write_synthetic_study(
+        tmp_path, algorithms=("ppo",), seeds=2, fail={"ppo/InvertedPendulum-v5/nominal/seed=1"}
+    )
+    spec = load_study(path)
+    frames = load_results(spec, expand(spec))
+    assert list(frames.cells["status"]) == ["FINISHED", "FAILED"]
+    assert frames.cells["run_id"].iloc[1] == ""
+    assert set(frames.final["seed"]) == {0}
+    path.write_text(path.read_text().replace("episodes: 10", "episodes: 11"))
+    changed = load_study(path)
+    frames = load_results(changed, expand(changed))
+    assert list(frames.cells["status"]) == ["missing", "missing"]
+    assert frames.final.empty
+    assert frames.curves.empty
+
+
+def test_a_missing_store_is_read_as_empty_and_not_created(tmp_path: Path) -> None:
+    spec = load_study(write_study_file(tmp_path))
+    frames = load_results(spec, expand(spec))
+    assert set(frames.cells["status"]) == {"missing"}
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_copied_study_folder_reads_offline(synthetic: Path, tmp_path: Path) -> None:
+    """The sqlite store and its artifacts travel together: the copy gives the same frames."""
+    spec = load_study(synthetic)
+    plan = expand(spec)
+    original = load_results(spec, plan)
+    copy = tmp_path / "copied"
+    shutil.copytree(synthetic.parent / "out", copy)
+    moved = synthetic.parent / "out-moved"
+    (synthetic.parent / "out").rename(moved)  # the old absolute artifact paths are gone
+    try:
+        frames = load_results(spec, plan, resolve_store(spec, str(copy)))
+    finally:
+        moved.rename(synthetic.parent / "out")
+    assert frames.problems == ()
+    assert frames.episodes.equals(original.episodes)
+    assert frames.final.equals(original.final)
+
+
+@pytest.mark.parametrize(
+    ("env", "text", "expected"),
+    [
+        ("Walker2d-v5", "nominal", 1.0),
+        ("Walker2d-v5", "gravity=0.5", 0.5),
+        ("Walker2d-v5", "gravity=moon", 1.62 / 9.81),
+        ("Pendulum-v1", "gravity=moon", 1.62 / 10.0),
+        ("Walker2d-v5", "gravity=[0,0,-19.62]", 2.0),
+        ("Walker2d-v5", "gravity=[1,0,-9.81]", math.nan),
+        ("Walker2d-v5", "mass=1.2", math.nan),
+        ("Walker2d-v5", "gravity=0.5,mass=1.2", math.nan),
+    ],
+)
+def test_gravity_scale(env: str, text: str, expected: float) -> None:
+    np.testing.assert_allclose(gravity_scale(env, text), expected)
+
+
+def test_resolve_store(synthetic: Path, tmp_path: Path) -> None:
+    spec = load_study(synthetic)
+    assert resolve_store(spec, None) == spec.tracking_uri
+    folder = resolve_store(spec, str(synthetic.parent / "out"))
+    assert folder == spec.tracking_uri
+    assert resolve_store(spec, "http://127.0.0.1:5000") == "http://127.0.0.1:5000"
+    with pytest.raises(ValueError, match="no MLflow sqlite store"):
+        resolve_store(spec, str(tmp_path / "nowhere"))
+
+
+def test_building_the_synthetic_store_is_quick(tmp_path: Path) -> None:
+    """The report tests rely on it: a dozen runs in a few seconds."""
+    started = time.perf_counter()
+    write_synthetic_study(tmp_path, seeds=6)
+    assert time.perf_counter() - started < 20
