@@ -327,6 +327,44 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from gppo.analysis.report import (
+        DEFAULT_REPS,
+        QUICK_REPS,
+        EmptyStudyError,
+        ReportOptions,
+        check_output,
+        write_report,
+    )
+    from gppo.analysis.settings import Settings
+    from gppo.study.results import load_results, resolve_store
+
+    reps = args.reps or (QUICK_REPS if args.quick else DEFAULT_REPS)
+    options = ReportOptions(Settings(reps=reps, seed=args.seed), args.compare)
+    spec, plan = _load(args.study)
+    folder = Path(args.out) if args.out else Path(spec.output) / "report"
+    check_output(folder)
+    uri = resolve_store(spec, args.store)
+    started = time.perf_counter()
+
+    def stage(message: str) -> None:
+        out.print(f"[{time.perf_counter() - started:5.1f}s] {message}")
+
+    frames = load_results(spec, plan, uri, stage)
+    try:
+        write_report(frames, folder, options, stage)
+    except EmptyStudyError as error:
+        err.print(f"gppo-study: {error}")
+        return 1
+    unused = len(frames.unfinished)
+    out.print(
+        f"report of study {spec.name!r}: {len(frames.finished)} runs used, {unused} not"
+        f"{' (listed in the report)' if unused else ''}, {reps:,} bootstrap resamples; "
+        f"open {folder}/report.html"
+    )
+    return 0
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -385,6 +423,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--storage", help="Optuna storage URL (default sqlite <output>/optuna.db)")
     sp.add_argument("--export", metavar="PATH", help="write the best parameters to this file")
     sp.set_defaults(func=cmd_tune)
+    sp = sub.add_parser("report", help="write a study's report: IQM tables, figures, report.html")
+    sp.add_argument("study", help="the study file (study.yaml)")
+    sp.add_argument("--out", help="report folder (default <output>/report)")
+    reps = sp.add_mutually_exclusive_group()
+    reps.add_argument("--reps", type=_positive_int, help="bootstrap resamples (default 50,000)")
+    reps.add_argument("--quick", action="store_true", help="2,000 bootstrap resamples")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default 0)")
+    sp.add_argument(
+        "--compare",
+        default="auto",
+        help="published values beside ours: paper, none, or auto (paper if it has the cells)",
+    )
+    sp.add_argument(
+        "--store",
+        help="read this MLflow store instead (a copied study folder, its mlflow.db, or a URI)",
+    )
+    sp.set_defaults(func=cmd_report)
     return parser
 
 
