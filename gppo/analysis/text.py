@@ -257,7 +257,8 @@ def provenance(frames: StudyFrames) -> Section:
         "packages of the runs: " + "; ".join(f"{k} {', '.join(v)}" for k, v in versions.items()),
         "report computed with: "
         + "; ".join(f"{k} {v}" for k, v in p.get("report_versions", {}).items())
-        + f" at commit `{p.get('report_git_commit', '?')}`",
+        + f" at commit `{p.get('report_git_commit', '?')}`"
+        + f" (dirty: {p.get('report_git_dirty', '?')})",
         "MLflow run ids of every planned run: `tables/runs.csv` and `provenance.json`",
     )
     return Section("Provenance", (), (), (), items)

@@ -289,7 +289,7 @@ def _provenance(
         "python": tag_values("python"),
         "run_versions": _versions(picked),
         "report_versions": _report_versions(),
-        "report_git_commit": git_provenance()["git_commit"],
+        **{f"report_{k}": v for k, v in git_provenance().items()},
         "runs": [
             {"name": row.name, "status": row.status, "run_id": row.run_id}
             for row in cells.itertuples()
