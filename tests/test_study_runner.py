@@ -92,6 +92,15 @@ def test_runs_every_cell_once_and_a_rerun_skips_them(
     assert "4 FINISHED" in capsys.readouterr().out
 
 
+def test_status_of_a_study_never_run_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    study = write_study(tmp_path, f"  - {{name: ppo, overrides: {PPO}}}")
+    assert main(["status", str(study)]) == 0
+    assert "2 new" in capsys.readouterr().out
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
     study = write_study(
         tmp_path,

@@ -24,7 +24,7 @@ from gppo.study.cell import RunOutcome, TrackingContext
 from gppo.study.executors import EventSink, Executor
 from gppo.study.plan import Plan
 from gppo.study.spec import StudySpec
-from gppo.study.tracking import TAG_PREFIX, Store
+from gppo.study.tracking import TAG_PREFIX, Store, sqlite_path
 
 ROLE = f"{TAG_PREFIX}role"
 HASH = f"{TAG_PREFIX}config_hash"
@@ -86,7 +86,13 @@ def cell_status(runs: list[Run]) -> str:
 
 
 def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
-    """Each planned run's state in the study's store, by run name (``new`` if never run)."""
+    """Each planned run's state in the study's store, by run name (``new`` if never run).
+
+    A sqlite store that does not exist yet is not created: looking is not running.
+    """
+    db = sqlite_path(spec.tracking_uri)
+    if db is not None and not db.exists():
+        return {run.name: "new" for run in plan.runs}
     store = Store(spec.tracking_uri)
     experiment = store.call(store.client.get_experiment_by_name, spec.name)
     if experiment is None:

@@ -183,12 +183,21 @@ def _parent_run(
     return str(run.info.run_id)
 
 
-def recover_stale(study: optuna.Study, store: Store, wait_s: float = GRACE_S + HEARTBEAT_S) -> int:
-    """Fail trials left RUNNING by a dead process and mark their MLflow runs FAILED.
+#: How a trial's final Optuna state shows as an MLflow run status.
+_MLFLOW_STATUS = {"COMPLETE": "FINISHED", "PRUNED": "KILLED", "FAIL": "FAILED"}
+
+
+def recover_stale(
+    study: optuna.Study, store: Store, experiment_id: str, wait_s: float = GRACE_S + HEARTBEAT_S
+) -> int:
+    """Fail trials left RUNNING by a dead process, and end the MLflow runs left RUNNING.
 
     A trial's heartbeat must be older than the grace period before Optuna fails it, so this
     waits up to ``wait_s`` for recently killed ones; trials still beating belong to live
-    workers elsewhere and are left alone. Returns how many trials were failed.
+    workers elsewhere and are left alone. Then every trial run of this search that MLflow
+    still shows RUNNING while its trial has ended (killed by a heartbeat just now, or
+    interrupted before its run could be closed) gets the trial's state. Returns how many
+    trials were failed.
     """
 
     def running() -> list[FrozenTrial]:
@@ -203,17 +212,18 @@ def recover_stale(study: optuna.Study, store: Store, wait_s: float = GRACE_S + H
         if not running() or time.monotonic() >= deadline:
             break
         time.sleep(0.5)
-    failed = [
-        t
-        for t in study.get_trials(deepcopy=False)
-        if t.number in before and t.state == TrialState.FAIL
-    ]
-    for trial in failed:
-        run_id = trial.user_attrs.get("mlflow_run_id")
-        if run_id:
-            store.call(store.client.set_tag, run_id, TRIAL_STATE, "FAIL")
-            store.call(store.client.set_terminated, run_id, "FAILED")
-    return len(failed)
+    states = {str(t.number): t.state.name for t in study.get_trials(deepcopy=False)}
+    open_runs = store.runs(
+        experiment_id,
+        f"tags.`{ROLE}` = 'trial' and tags.`{TAG_PREFIX}optuna_study` = '{study.study_name}' "
+        "and attributes.status = 'RUNNING'",
+    )
+    for run in open_runs:
+        state = states.get(run.data.tags.get(f"{TAG_PREFIX}trial", ""), "FAIL")
+        if state in _MLFLOW_STATUS:
+            store.call(store.client.set_tag, run.info.run_id, TRIAL_STATE, state)
+            store.call(store.client.set_terminated, run.info.run_id, _MLFLOW_STATUS[state])
+    return sum(states.get(str(n)) == "FAIL" for n in before)
 
 
 def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None) -> TuningResult:
@@ -234,7 +244,7 @@ def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None
         experiment_id = store.experiment(job.study, artifacts)
         provenance = {**git_provenance(), "study": job.study}
         parent = _parent_run(store, experiment_id, job, provenance)
-        recovered = recover_stale(study, store)
+        recovered = recover_stale(study, store, experiment_id)
         before = used_trials(study)
         context = TrialContext(store.uri, experiment_id, parent, provenance)
         status = "KILLED"

@@ -109,7 +109,6 @@ def run_trial(job: TuningJob, context: TrialContext, trial: Trial, events: Event
     """Train and score one trial on each of its seeds, recording it in its MLflow run."""
     started = time.perf_counter()
     params = {name: suggest(trial, name, p) for name, p in job.tuning.space.items()}
-    events(TrialEvent(trial.number, params))
     store = shared_store(context.uri)
     tags = {
         "mlflow.parentRunId": context.parent_run_id,
@@ -127,13 +126,17 @@ def run_trial(job: TuningJob, context: TrialContext, trial: Trial, events: Event
         run_name=f"trial-{trial.number:03d}",
     )
     run_id = run.info.run_id
-    trial.set_user_attr("mlflow_run_id", run_id)
-    store.log_batch(run_id, params=params)
-    buffer = MetricBuffer(store, run_id)
-    reporter = _PruningReporter(job, trial, buffer)
-    env = EnvSpec(job.tuning.env, parse_perturbation(job.tuning.perturbation), job.num_envs)
+    buffer: MetricBuffer | None = None
     state, status, note, value = "FAIL", "FAILED", "", None
+    # Everything after the run exists is inside the try: an interrupt at any point still
+    # leaves the run terminated with the trial's state.
     try:
+        trial.set_user_attr("mlflow_run_id", run_id)
+        store.log_batch(run_id, params=params)
+        buffer = MetricBuffer(store, run_id)
+        reporter = _PruningReporter(job, trial, buffer)
+        env = EnvSpec(job.tuning.env, parse_perturbation(job.tuning.perturbation), job.num_envs)
+        events(TrialEvent(trial.number, params))
         finals = []
         for seed in job.tuning.seeds:
             overrides = {**job.base, **params}
@@ -165,7 +168,8 @@ def run_trial(job: TuningJob, context: TrialContext, trial: Trial, events: Event
         raise
     finally:
         try:
-            buffer.close()
+            if buffer is not None:
+                buffer.close()
         finally:
             store.call(store.client.set_tag, run_id, TRIAL_STATE, state)
             store.call(store.client.set_terminated, run_id, status)
