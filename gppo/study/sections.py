@@ -4,11 +4,12 @@ point below the field that raised them (so the loader can name the exact line)."
 from __future__ import annotations
 
 import difflib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, model_validator
 
+from gppo.envs.perturbations import parse_perturbation
 from gppo.errors import UsageError
 
 #: A location in the study data: mapping keys and sequence indices, outermost first.
@@ -54,3 +55,49 @@ class Section(BaseModel):
                     hint = f"did you mean {close[0]!r}?" if close else known
                     raise FieldError(f"unknown key {key!r} ({hint})", (str(key),))
         return data
+
+
+def check_distinct(values: list[Any], path: Callable[[int], Loc]) -> None:
+    """Raise at the first repeated value; ``path(i)`` is item ``i``'s location below the field."""
+    for i, value in enumerate(values):
+        if value in values[:i]:
+            raise FieldError(f"{value!r} is listed twice", path(i))
+
+
+def seed_list(seeds: Any, limit: int) -> Any:
+    """A seeds field's value before validation: a count N becomes ``[0, ..., N-1]``; a list
+    passes through (its items are checked by the field's type)."""
+    if isinstance(seeds, list | tuple):
+        return seeds
+    if isinstance(seeds, bool) or not isinstance(seeds, int):
+        raise ValueError(f"write a count (3) or a list of seeds ([0, 1, 2]), got {seeds!r}")
+    if not 0 < seeds <= limit:
+        raise ValueError(
+            f"a seed count must be between 1 and {limit}, got {seeds} "
+            "(or list the seeds: [0, 1, 2])"
+        )
+    return list(range(seeds))
+
+
+def distinct_seeds(seeds: tuple[int, ...]) -> tuple[int, ...]:
+    """A validated seeds field: at least one, none twice."""
+    if not seeds:
+        raise ValueError("list at least one seed, or give a count")
+    check_distinct(list(seeds), lambda i: (i,))
+    return seeds
+
+
+def canonical_perturbations(texts: tuple[str, ...]) -> tuple[str, ...]:
+    """Perturbation strings in canonical form, at least one, none twice (in any spelling)."""
+    if not texts:
+        raise FieldError("list at least one perturbation (nominal for the unchanged dynamics)")
+    canonical: list[str] = []
+    for i, text in enumerate(texts):
+        try:
+            form = str(parse_perturbation(text))
+        except UsageError as err:
+            raise FieldError(str(err), (i,)) from None
+        if form in canonical:
+            raise FieldError(f"{text!r} is listed twice (as {form!r})", (i,))
+        canonical.append(form)
+    return tuple(canonical)

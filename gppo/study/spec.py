@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
@@ -47,7 +47,16 @@ from gppo.algorithms.registry import AlgorithmEntry, get_algorithm
 from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import apply_perturbation, parse_perturbation
 from gppo.errors import UsageError
-from gppo.study.sections import Count, FieldError, Loc, Section
+from gppo.study.sections import (
+    Count,
+    FieldError,
+    Loc,
+    Section,
+    canonical_perturbations,
+    check_distinct,
+    distinct_seeds,
+    seed_list,
+)
 from gppo.study.study_file import (
     StudyFileError,
     dotted,
@@ -209,18 +218,7 @@ class PerturbationsSpec(Section):
     @field_validator("train", "evaluate")
     @classmethod
     def _canonical(cls, texts: tuple[str, ...]) -> tuple[str, ...]:
-        if not texts:
-            raise FieldError("list at least one perturbation (nominal for the unchanged dynamics)")
-        canonical: list[str] = []
-        for i, text in enumerate(texts):
-            try:
-                form = str(parse_perturbation(text))
-            except UsageError as err:
-                raise FieldError(str(err), (i,)) from None
-            if form in canonical:
-                raise FieldError(f"{text!r} is listed twice (as {form!r})", (i,))
-            canonical.append(form)
-        return tuple(canonical)
+        return canonical_perturbations(texts)
 
 
 class EvaluationSpec(Section):
@@ -330,31 +328,19 @@ class StudySpec(Section):
     @field_validator("seeds", mode="before")
     @classmethod
     def _seed_count(cls, seeds: Any) -> Any:
-        if isinstance(seeds, list | tuple):
-            return seeds
-        if isinstance(seeds, bool) or not isinstance(seeds, int):
-            raise ValueError(f"write a count (3) or a list of seeds ([0, 1, 2]), got {seeds!r}")
-        if not 0 < seeds <= MAX_SEEDS:
-            raise ValueError(
-                f"a seed count must be between 1 and {MAX_SEEDS}, got {seeds} "
-                "(or list the seeds: [0, 1, 2])"
-            )
-        return list(range(seeds))
+        return seed_list(seeds, MAX_SEEDS)
 
     @field_validator("seeds")
     @classmethod
     def _distinct_seeds(cls, seeds: tuple[int, ...]) -> tuple[int, ...]:
-        if not seeds:
-            raise ValueError("list at least one seed, or give a count")
-        _check_distinct(list(seeds), lambda i: (i,))
-        return seeds
+        return distinct_seeds(seeds)
 
     @field_validator("algorithms")
     @classmethod
     def _distinct_algorithms(
         cls, algorithms: tuple[AlgorithmSpec, ...]
     ) -> tuple[AlgorithmSpec, ...]:
-        _check_distinct([a.name for a in algorithms], lambda i: (i, "name"))
+        check_distinct([a.name for a in algorithms], lambda i: (i, "name"))
         return algorithms
 
     @field_validator("environments")
@@ -362,7 +348,7 @@ class StudySpec(Section):
     def _distinct_envs(
         cls, environments: tuple[EnvironmentSpec, ...]
     ) -> tuple[EnvironmentSpec, ...]:
-        _check_distinct([e.id for e in environments], lambda i: (i, "id"))
+        check_distinct([e.id for e in environments], lambda i: (i, "id"))
         return environments
 
     @model_validator(mode="after")
@@ -415,13 +401,6 @@ class StudySpec(Section):
         if self.tracking is not None:
             return self.tracking
         return f"sqlite:///{(self.output / 'mlflow.db').resolve().as_posix()}"
-
-
-def _check_distinct(values: list[Any], path: Callable[[int], Loc]) -> None:
-    """Raise at the first repeated value; ``path(i)`` is item ``i``'s location below the field."""
-    for i, value in enumerate(values):
-        if value in values[:i]:
-            raise FieldError(f"{value!r} is listed twice", path(i))
 
 
 def _check_env_takes(env_id: str, where: Loc, perturbations: list[tuple[Loc, str]]) -> None:

@@ -21,7 +21,7 @@ import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from gppo.errors import UsageError
-from gppo.study.cell import flatten, package_versions
+from gppo.study.cell import TrackingContext, flatten, package_versions
 from gppo.study.executors import init_worker, interrupt_pool, worker_queue
 from gppo.study.runner import git_provenance
 from gppo.study.tracking import TAG_PREFIX, Store
@@ -38,7 +38,6 @@ from gppo.study.tuning.trial import (
     ROLE,
     TRIAL_STATE,
     EventSink,
-    TrialContext,
     run_trial,
 )
 
@@ -73,7 +72,7 @@ class _CreationLock:
             self.handle.close()
 
 
-def work(job: TuningJob, context: TrialContext, events: EventSink) -> int:
+def work(job: TuningJob, context: TrackingContext, events: EventSink) -> int:
     """One worker: run trials until the study has ``trials`` of them; returns how many it ran.
 
     Counting the trials and creating the next one happen under a file lock shared by all the
@@ -99,14 +98,14 @@ def work(job: TuningJob, context: TrialContext, events: EventSink) -> int:
             lock.release()
 
 
-def _worker(job: TuningJob, context: TrialContext) -> int:
+def _worker(job: TuningJob, context: TrackingContext) -> int:
     """A spawned worker process: events into the parent's queue."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     queue = worker_queue()
     return work(job, context, queue.put)
 
 
-def _run_workers(job: TuningJob, context: TrialContext, workers: int, events: EventSink) -> None:
+def _run_workers(job: TuningJob, context: TrackingContext, workers: int, events: EventSink) -> None:
     ctx = multiprocessing.get_context("spawn")
     updates = ctx.Queue()
     pool = ProcessPoolExecutor(
@@ -246,7 +245,7 @@ def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None
         parent = _parent_run(store, experiment_id, job, provenance)
         recovered = recover_stale(study, store, experiment_id)
         before = used_trials(study)
-        context = TrialContext(store.uri, experiment_id, parent, provenance)
+        context = TrackingContext(store.uri, experiment_id, parent, provenance)
         status = "KILLED"
         try:
             if workers <= 1:

@@ -44,7 +44,15 @@ from gppo.algorithms.registry import get_algorithm
 from gppo.envs.make import check_env_id
 from gppo.envs.perturbations import parse_perturbation
 from gppo.errors import UsageError
-from gppo.study.sections import Count, FieldError, Section
+from gppo.study.sections import (
+    Count,
+    FieldError,
+    Section,
+    canonical_perturbations,
+    check_distinct,
+    distinct_seeds,
+    seed_list,
+)
 
 #: A number where a float is expected: ``3``, ``0.5`` or ``1e-3`` (not ``true``).
 Number = StrictInt | StrictFloat
@@ -115,9 +123,7 @@ class CategoricalParam(Section):
     @field_validator("choices")
     @classmethod
     def _distinct(cls, choices: tuple[Any, ...]) -> tuple[Any, ...]:
-        for i, choice in enumerate(choices):
-            if choice in choices[:i]:
-                raise FieldError(f"{choice!r} is listed twice", (i,))
+        check_distinct(list(choices), lambda i: (i,))
         return choices
 
     @property
@@ -133,6 +139,8 @@ def _check_range(low: float, high: float, log: bool) -> None:
 
 
 Param = Annotated[FloatParam | IntParam | CategoricalParam, Field(discriminator="type")]
+#: The most seeds one trial may train on (each is a whole training run).
+MAX_TRIAL_SEEDS = 100
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "successive_halving", "hyperband", "none")
 
@@ -215,34 +223,17 @@ class TuningSpec(Section):
     @field_validator("evaluate")
     @classmethod
     def _canonical(cls, texts: tuple[str, ...]) -> tuple[str, ...]:
-        if not texts:
-            raise FieldError("list at least one perturbation (nominal for the unchanged dynamics)")
-        out = []
-        for i, text in enumerate(texts):
-            try:
-                out.append(str(parse_perturbation(text)))
-            except UsageError as err:
-                raise FieldError(str(err), (i,)) from None
-        return tuple(out)
+        return canonical_perturbations(texts)
 
     @field_validator("seeds", mode="before")
     @classmethod
     def _seed_count(cls, seeds: Any) -> Any:
-        if isinstance(seeds, int) and not isinstance(seeds, bool):
-            if not 0 < seeds <= 100:
-                raise ValueError(f"a seed count must be between 1 and 100, got {seeds}")
-            return list(range(seeds))
-        return seeds
+        return seed_list(seeds, MAX_TRIAL_SEEDS)
 
     @field_validator("seeds")
     @classmethod
     def _distinct_seeds(cls, seeds: tuple[int, ...]) -> tuple[int, ...]:
-        if not seeds:
-            raise ValueError("list at least one seed, or give a count")
-        for i, seed in enumerate(seeds):
-            if seed in seeds[:i]:
-                raise FieldError(f"{seed!r} is listed twice", (i,))
-        return seeds
+        return distinct_seeds(seeds)
 
     @field_validator("storage")
     @classmethod

@@ -18,7 +18,7 @@ from gppo.algorithms import Progress, train
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.evaluation import evaluate
-from gppo.study.cell import EVAL_SEED_OFFSET
+from gppo.study.cell import EVAL_SEED_OFFSET, TrackingContext
 from gppo.study.tracking import TAG_PREFIX, MetricBuffer, shared_store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
@@ -45,16 +45,6 @@ class TrialEvent:
 
 
 EventSink = Callable[[TrialEvent], None]
-
-
-@dataclass(frozen=True)
-class TrialContext:
-    """Where trials are recorded: the MLflow store, experiment and the tuning's parent run."""
-
-    uri: str
-    experiment_id: str
-    parent_run_id: str
-    provenance: Mapping[str, str]
 
 
 class _PruningReporter:
@@ -105,7 +95,7 @@ def _evaluate(job: TuningJob, agent: Any, seed: int, episodes: int) -> float:
     return float(np.mean(returns))
 
 
-def run_trial(job: TuningJob, context: TrialContext, trial: Trial, events: EventSink) -> float:
+def run_trial(job: TuningJob, context: TrackingContext, trial: Trial, events: EventSink) -> float:
     """Train and score one trial on each of its seeds, recording it in its MLflow run."""
     started = time.perf_counter()
     params = {name: suggest(trial, name, p) for name, p in job.tuning.space.items()}
