@@ -275,6 +275,8 @@ def _trial_line(event: Any) -> str:
     )
     if event.state is None:
         return f"trial {event.number} started: {params}"
+    if event.state == "EVALUATED":
+        return f"  trial {event.number} {event.note}: {event.value:.4g}"
     value = "" if event.value is None else f" objective {event.value:.4g}"
     note = f" ({event.note})" if event.note else ""
     return f"trial {event.number} {event.state}{value} in {event.seconds:.0f}s{note}"

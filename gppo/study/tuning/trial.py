@@ -34,7 +34,8 @@ TRIAL_STATE = f"{TAG_PREFIX}trial_state"
 
 @dataclass(frozen=True)
 class TrialEvent:
-    """A trial started (``state`` None) or ended (COMPLETE, PRUNED, FAIL), for progress."""
+    """For progress: a trial started (``state`` None), reported a periodic evaluation
+    (``EVALUATED``, its ``value``; ``note`` says which) or ended (COMPLETE, PRUNED, FAIL)."""
 
     number: int
     params: Mapping[str, Any]
@@ -52,8 +53,10 @@ class _PruningReporter:
     dynamics, report the value to Optuna as the trial's next pruning step (counted across its
     seeds), and stop training if the pruner says so."""
 
-    def __init__(self, job: TuningJob, trial: Trial, buffer: MetricBuffer) -> None:
-        self.job, self.trial, self.buffer = job, trial, buffer
+    def __init__(
+        self, job: TuningJob, trial: Trial, buffer: MetricBuffer, events: EventSink
+    ) -> None:
+        self.job, self.trial, self.buffer, self.events = job, trial, buffer, events
         self.every = job.evaluation.every
         self.step, self.seed, self.next_at = 0, 0, 0
 
@@ -73,11 +76,10 @@ class _PruningReporter:
         self.buffer.add("trial/intermediate", value, self.step)
         self.buffer.add(f"seed:{self.seed}/eval_return", value, progress.env_steps)
         self.step += 1
+        where = f"evaluation {self.step} (seed {self.seed}, {progress.env_steps} steps)"
+        self.events(TrialEvent(self.trial.number, {}, "EVALUATED", value, note=where))
         if self.trial.should_prune():
-            raise optuna.TrialPruned(
-                f"evaluation {self.step} (seed {self.seed}, {progress.env_steps} steps): "
-                f"{value:.4g}"
-            )
+            raise optuna.TrialPruned(f"{where}: {value:.4g}")
 
 
 def _evaluate(job: TuningJob, agent: Any, seed: int, episodes: int) -> float:
@@ -124,7 +126,7 @@ def run_trial(job: TuningJob, context: TrackingContext, trial: Trial, events: Ev
         trial.set_user_attr("mlflow_run_id", run_id)
         store.log_batch(run_id, params=params)
         buffer = MetricBuffer(store, run_id)
-        reporter = _PruningReporter(job, trial, buffer)
+        reporter = _PruningReporter(job, trial, buffer, events)
         env = EnvSpec(job.tuning.env, parse_perturbation(job.tuning.perturbation), job.num_envs)
         events(TrialEvent(trial.number, params))
         finals = []
