@@ -25,9 +25,8 @@ from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
 from gppo.study.cell import TrackingContext, flatten, run_tags
 from gppo.study.plan import RunSpec, expand
 from gppo.study.results import gravity_scale, load_results, resolve_store, study_hash
-from gppo.study.runner import ROLE
 from gppo.study.spec import load_study
-from gppo.study.tracking import Store, metric_key
+from gppo.study.tracking import ROLE, Store, metric_key
 
 #: How good each algorithm is in the synthetic data (mean final return as a fraction of 1000).
 _SKILL = {"gppo": 0.8, "ppo": 0.6, "ddpg": 0.4}

@@ -18,7 +18,6 @@ import time
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ from gppo.algorithms import Progress, train
 from gppo.checkpoint import save_checkpoint
 from gppo.evaluation import EvalResult, evaluate
 from gppo.study.plan import RunSpec
+from gppo.study.provenance import package_versions
 from gppo.study.tracking import (
     TAG_PREFIX,
     MetricBuffer,
@@ -37,7 +37,6 @@ from gppo.study.tracking import (
 
 log = logging.getLogger(__name__)
 
-PACKAGES = ("gppo-study", "torch", "gpytorch", "gymnasium", "mujoco", "numpy", "mlflow")
 #: Offset between a run's training seed and its evaluation seeds: evaluation episodes never
 #: reuse the training env's reset seeds.
 EVAL_SEED_OFFSET = 10_000
@@ -63,17 +62,6 @@ class RunOutcome:
     run_id: str
     seconds: float
     error: str | None = None
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages that decide a run's numbers, for the run's tags."""
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
 
 
 def flatten(prefix: str, value: Any) -> dict[str, Any]:

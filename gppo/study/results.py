@@ -22,7 +22,6 @@ import logging
 import math
 import tempfile
 from collections.abc import Callable, Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlparse
@@ -43,9 +42,9 @@ from gppo.analysis.frames import (
 from gppo.envs.perturbations import GRAVITY_KWARG_ENVS, Gravity, parse_perturbation
 from gppo.errors import UsageError
 from gppo.study.plan import Plan, RunSpec, canonical_json
-from gppo.study.runner import HASH, ROLE, git_provenance
+from gppo.study.provenance import git_provenance, package_versions
 from gppo.study.spec import StudySpec
-from gppo.study.tracking import TAG_PREFIX, Store, metric_key, sqlite_path
+from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, metric_key, sqlite_path
 
 log = logging.getLogger(__name__)
 
@@ -262,16 +261,6 @@ def _versions(picked: Sequence[Run]) -> dict[str, list[str]]:
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
-def _report_versions() -> dict[str, str]:
-    out = {}
-    for name in REPORT_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "absent"
-    return out
-
-
 def _provenance(
     spec: StudySpec, plan: Plan, uri: str, cells: pd.DataFrame, picked: Sequence[Run]
 ) -> dict[str, Any]:
@@ -288,7 +277,7 @@ def _provenance(
         "git_dirty": tag_values("git_dirty"),
         "python": tag_values("python"),
         "run_versions": _versions(picked),
-        "report_versions": _report_versions(),
+        "report_versions": package_versions(REPORT_PACKAGES),
         **{f"report_{k}": v for k, v in git_provenance().items()},
         "runs": [
             {"name": row.name, "status": row.status, "run_id": row.run_id}

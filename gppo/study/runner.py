@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import fcntl
 import os
-import subprocess
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -23,29 +22,9 @@ from gppo.errors import UsageError
 from gppo.study.cell import RunOutcome, TrackingContext
 from gppo.study.executors import EventSink, Executor
 from gppo.study.plan import Plan
+from gppo.study.provenance import git_provenance
 from gppo.study.spec import StudySpec
-from gppo.study.tracking import TAG_PREFIX, Store, sqlite_path
-
-ROLE = f"{TAG_PREFIX}role"
-HASH = f"{TAG_PREFIX}config_hash"
-
-
-def git_provenance() -> dict[str, str]:
-    """The code's git commit and whether the work tree had uncommitted changes."""
-    root = Path(__file__).resolve().parents[2]
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", *args], cwd=root, capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-
-    try:
-        return {
-            "git_commit": git("rev-parse", "HEAD"),
-            "git_dirty": str(bool(git("status", "--porcelain", "--untracked-files=no"))),
-        }
-    except (OSError, subprocess.SubprocessError):
-        return {"git_commit": "unknown", "git_dirty": "unknown"}
+from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, sqlite_path
 
 
 @contextmanager

@@ -32,6 +32,8 @@ T = TypeVar("T")
 #: MLflow's batch limits (log_batch): metrics, params, tags per call.
 MAX_METRICS, MAX_PARAMS, MAX_TAGS = 1000, 100, 100
 TAG_PREFIX = "gppo."
+#: Tags every gppo run carries: its role (study, cell, tuning, trial) and a cell's config hash.
+ROLE, HASH = f"{TAG_PREFIX}role", f"{TAG_PREFIX}config_hash"
 
 
 def metric_key(*parts: str) -> str:

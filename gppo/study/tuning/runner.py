@@ -21,10 +21,10 @@ import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from gppo.errors import UsageError
-from gppo.study.cell import TrackingContext, flatten, package_versions
+from gppo.study.cell import TrackingContext, flatten
 from gppo.study.executors import init_worker, interrupt_pool, worker_queue
-from gppo.study.runner import git_provenance
-from gppo.study.tracking import TAG_PREFIX, Store
+from gppo.study.provenance import git_provenance, package_versions
+from gppo.study.tracking import ROLE, TAG_PREFIX, Store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
     GRACE_S,
@@ -35,7 +35,6 @@ from gppo.study.tuning.search import (
     used_trials,
 )
 from gppo.study.tuning.trial import (
-    ROLE,
     TRIAL_STATE,
     EventSink,
     run_trial,

@@ -19,7 +19,7 @@ from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.evaluation import evaluate
 from gppo.study.cell import EVAL_SEED_OFFSET, TrackingContext
-from gppo.study.tracking import TAG_PREFIX, MetricBuffer, shared_store
+from gppo.study.tracking import ROLE, TAG_PREFIX, MetricBuffer, shared_store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
     score,
@@ -28,7 +28,6 @@ from gppo.study.tuning.search import (
 
 log = logging.getLogger(__name__)
 
-ROLE = f"{TAG_PREFIX}role"
 TRIAL_STATE = f"{TAG_PREFIX}trial_state"
 
 
