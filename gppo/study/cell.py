@@ -74,18 +74,37 @@ def flatten(prefix: str, value: Any) -> dict[str, Any]:
     return {prefix: value}
 
 
+class EvaluationSchedule:
+    """When a periodic evaluation is due: ``every`` env steps (never when ``None``), counted
+    from the last one, and only on a report that carries an agent to evaluate."""
+
+    def __init__(self, every: int | None) -> None:
+        self.every = every
+        self.next_at = every or 0
+
+    def restart(self) -> None:
+        """Start counting again from step 0 (the next training run)."""
+        self.next_at = self.every or 0
+
+    def due(self, progress: Progress) -> bool:
+        """Whether to evaluate on ``progress``; if so, the next evaluation is scheduled."""
+        if not self.every or progress.agent is None or progress.env_steps < self.next_at:
+            return False
+        self.next_at = progress.env_steps + self.every
+        return True
+
+
 class PeriodicEvaluator:
     """Evaluates the live agent every ``every`` env steps on each evaluation variant."""
 
     def __init__(self, run: RunSpec, buffer: MetricBuffer) -> None:
         self.run, self.buffer = run, buffer
-        self.every = run.evaluation.every
-        self.next_at = self.every or 0
+        self.schedule = EvaluationSchedule(run.evaluation.every)
 
     def __call__(self, progress: Progress, /) -> None:
-        if not self.every or progress.agent is None or progress.env_steps < self.next_at:
+        if not self.schedule.due(progress):
             return
-        self.next_at = progress.env_steps + self.every
+        assert progress.agent is not None  # due() only on reports that carry one
         for text in self.run.eval_perturbations:
             result = evaluate(
                 progress.agent,

@@ -28,15 +28,16 @@ from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, sqlite_path
 
 
 @contextmanager
-def study_lock(output: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``output/.runner.lock`` (released even on ``kill -9``)."""
+def study_lock(output: Path, holder: str = "runner") -> Iterator[None]:
+    """Hold an exclusive lock on ``output/.<holder>.lock`` (released even on ``kill -9``): one
+    ``holder`` (the ``runner``, the ``tuner``) per study folder at a time."""
     output.mkdir(parents=True, exist_ok=True)
-    path = output / ".runner.lock"
+    path = output / f".{holder}.lock"
     with path.open("a+") as handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise UsageError(f"{output}: another gppo-study runner holds this study") from None
+            raise UsageError(f"{output}: another gppo-study {holder} holds this study") from None
         handle.seek(0)
         handle.truncate()
         handle.write(f"{os.getpid()}\n")
@@ -95,14 +96,9 @@ class StudyResult:
 def _parent_run(
     store: Store, experiment_id: str, spec: StudySpec, provenance: Mapping[str, str]
 ) -> str:
-    parents = store.runs(experiment_id, f"tags.`{ROLE}` = 'study'")
-    if parents:
-        run_id = str(parents[0].info.run_id)
-        store.call(store.client.update_run, run_id, "RUNNING")
-        return run_id
     tags = {ROLE: "study", **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()}}
-    run = store.call(store.client.create_run, experiment_id, tags=tags, run_name=spec.name)
-    return str(run.info.run_id)
+    run_id, _ = store.parent_run(experiment_id, f"tags.`{ROLE}` = 'study'", tags, spec.name)
+    return run_id
 
 
 def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink) -> StudyResult:
@@ -110,12 +106,7 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     result = StudyResult()
     with study_lock(Path(spec.output)):
         store = Store(spec.tracking_uri)
-        # A sqlite store keeps artifacts in the study folder, so the folder is complete and can
-        # be copied (MLflow alone would write them to ./mlruns wherever the runner runs). A
-        # tracking server keeps them wherever its artifact root says.
-        local_store = spec.tracking_uri.startswith("sqlite:")
-        artifacts = (Path(spec.output).resolve() / "artifacts").as_uri() if local_store else None
-        experiment_id = store.experiment(spec.name, artifacts)
+        experiment_id = store.study_experiment(spec.name, Path(spec.output))
         provenance = {**git_provenance(), "study": spec.name}
         parent = _parent_run(store, experiment_id, spec, provenance)
         grouped = cell_runs(store, experiment_id)

@@ -123,6 +123,29 @@ class Store:
                 raise
             return str(found.experiment_id)
 
+    def study_experiment(self, name: str, output: Path) -> str:
+        """The experiment of the study ``name`` whose folder is ``output``, created if absent.
+
+        A sqlite store keeps the artifacts in ``<output>/artifacts``, so the study folder is
+        complete and can be copied (MLflow alone would write them to ``./mlruns`` wherever the
+        command runs); a tracking server keeps them wherever its artifact root says.
+        """
+        local = self.uri.startswith("sqlite:")
+        return self.experiment(name, (output.resolve() / "artifacts").as_uri() if local else None)
+
+    def parent_run(
+        self, experiment_id: str, filter_string: str, tags: Mapping[str, str], run_name: str
+    ) -> tuple[str, bool]:
+        """A job's parent run: the first matching ``filter_string``, marked RUNNING again (a
+        rerun resumes it), or a new one with ``tags``. Returns its id and whether it is new."""
+        found = self.runs(experiment_id, filter_string)
+        if found:
+            run_id = str(found[0].info.run_id)
+            self.call(self.client.update_run, run_id, "RUNNING")
+            return run_id, False
+        run = self.call(self.client.create_run, experiment_id, tags=dict(tags), run_name=run_name)
+        return str(run.info.run_id), True
+
     def runs(self, experiment_id: str, filter_string: str = "") -> list[Run]:
         """Every run of the experiment that matches ``filter_string`` (all pages)."""
         out: list[Run] = []

@@ -10,20 +10,18 @@ import multiprocessing
 import queue
 import time
 import warnings
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
 import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
-from gppo.errors import UsageError
 from gppo.study.cell import TrackingContext, flatten
 from gppo.study.executors import init_worker, interrupt_pool, worker_queue
 from gppo.study.provenance import git_provenance, package_versions
+from gppo.study.runner import study_lock
 from gppo.study.tracking import ROLE, TAG_PREFIX, Store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
@@ -41,21 +39,6 @@ from gppo.study.tuning.trial import (
 )
 
 log = logging.getLogger(__name__)
-
-
-@contextmanager
-def _file_lock(path: Path, blocking: bool = True) -> Iterator[IO[str]]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a+") as handle:
-        flags = fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB)
-        try:
-            fcntl.flock(handle, flags)
-        except BlockingIOError:
-            raise UsageError(f"{path.parent}: another gppo-study tune holds this study") from None
-        try:
-            yield handle
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 class _CreationLock:
@@ -155,14 +138,6 @@ class TuningResult:
 def _parent_run(
     store: Store, experiment_id: str, job: TuningJob, provenance: Mapping[str, str]
 ) -> str:
-    found = store.runs(
-        experiment_id,
-        f"tags.`{ROLE}` = 'tuning' and tags.`{TAG_PREFIX}optuna_study` = '{job.optuna_name}'",
-    )
-    if found:
-        run_id = str(found[0].info.run_id)
-        store.call(store.client.update_run, run_id, "RUNNING")
-        return run_id
     tags = {
         ROLE: "tuning",
         f"{TAG_PREFIX}optuna_study": job.optuna_name,
@@ -172,13 +147,14 @@ def _parent_run(
         **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()},
         **{f"{TAG_PREFIX}version.{k}": v for k, v in package_versions().items()},
     }
+    found = f"tags.`{ROLE}` = 'tuning' and tags.`{TAG_PREFIX}optuna_study` = '{job.optuna_name}'"
     name = f"tune/{job.tuning.algorithm}/{job.tuning.env}"
-    run = store.call(store.client.create_run, experiment_id, tags=tags, run_name=name)
-    store.log_batch(run.info.run_id, params=flatten("", job.identity()))
-    store.call(
-        store.client.log_text, run.info.run_id, json.dumps(job.identity(), indent=2), "tuning.json"
-    )
-    return str(run.info.run_id)
+    run_id, new = store.parent_run(experiment_id, found, tags, name)
+    if new:
+        store.log_batch(run_id, params=flatten("", job.identity()))
+        identity = json.dumps(job.identity(), indent=2)
+        store.call(store.client.log_text, run_id, identity, "tuning.json")
+    return run_id
 
 
 #: How a trial's final Optuna state shows as an MLflow run status.
@@ -231,15 +207,13 @@ def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None
         UsageError: another ``tune`` holds the study, or the storage cannot be opened.
     """
     sink = events or (lambda event: None)
-    with _file_lock(job.output / ".tuner.lock", blocking=False):
+    with study_lock(job.output, "tuner"):
         study = open_study(job)
         if not study.get_trials(deepcopy=False):
             for start in job.tuning.start_from:
                 study.enqueue_trial(_encoded_start(job.tuning, start), skip_if_exists=True)
         store = Store(job.tracking_uri)
-        local = job.tracking_uri.startswith("sqlite:")
-        artifacts = (job.output / "artifacts").as_uri() if local else None
-        experiment_id = store.experiment(job.study, artifacts)
+        experiment_id = store.study_experiment(job.study, job.output)
         provenance = {**git_provenance(), "study": job.study}
         parent = _parent_run(store, experiment_id, job, provenance)
         recovered = recover_stale(study, store, experiment_id)

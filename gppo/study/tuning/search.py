@@ -7,7 +7,6 @@ import json
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,6 +14,7 @@ import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from gppo.errors import UsageError
+from gppo.study.tracking import sqlite_path
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.spec import CategoricalParam, FloatParam, IntParam, TuningSpec
 
@@ -29,8 +29,9 @@ _USED = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
 
 def open_study(job: TuningJob) -> optuna.Study:
     """The job's Optuna study, created on first use, with heartbeats on (sqlite or any RDB)."""
-    if job.storage.startswith("sqlite:///"):
-        Path(job.storage.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite_path(job.storage)
+    if db is not None:
+        db.parent.mkdir(parents=True, exist_ok=True)
     try:
         with warnings.catch_warnings():
             # Heartbeats have been "experimental" since Optuna 2.9; they are what fails the

@@ -18,7 +18,7 @@ from gppo.algorithms import Progress, train
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.evaluation import evaluate
-from gppo.study.cell import EVAL_SEED_OFFSET, TrackingContext
+from gppo.study.cell import EVAL_SEED_OFFSET, EvaluationSchedule, TrackingContext
 from gppo.study.tracking import ROLE, TAG_PREFIX, MetricBuffer, shared_store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
@@ -56,18 +56,18 @@ class _PruningReporter:
         self, job: TuningJob, trial: Trial, buffer: MetricBuffer, events: EventSink
     ) -> None:
         self.job, self.trial, self.buffer, self.events = job, trial, buffer, events
-        self.every = job.evaluation.every
-        self.step, self.seed, self.next_at = 0, 0, 0
+        self.schedule = EvaluationSchedule(job.evaluation.every)
+        self.step, self.seed = 0, 0
 
     def start_seed(self, seed: int) -> _PruningReporter:
         """Reset the schedule for the next seed's training; the steps go on counting."""
-        self.seed, self.next_at = seed, self.every or 0
+        self.seed = seed
+        self.schedule.restart()
         return self
 
     def __call__(self, progress: Progress, /) -> None:
-        if not self.every or progress.agent is None or progress.env_steps < self.next_at:
+        if not self.schedule.due(progress):
             return
-        self.next_at = progress.env_steps + self.every
         value = _evaluate(
             self.job, progress.agent, self.seed, self.job.evaluation.periodic_episodes
         )
