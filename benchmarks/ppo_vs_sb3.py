@@ -1,0 +1,161 @@
+"""Learning quality of our PPO against Stable-Baselines3's, on the same task and budget.
+
+A comparison of PPO with GPPO is only as good as its PPO: a reviewer holds it against the
+library they trust. This benchmark trains both on one MuJoCo task (default Hopper-v5, 1M env
+steps, seeds 0-2):
+
+- ``sb3``: Stable-Baselines3's PPO with every default (1 env, rollouts of 2048, 10 epochs of
+  minibatches of 64, lr 3e-4, GAE 0.95, clip 0.2, no KL stop) inside ``VecNormalize``
+  (observations and rewards), the usual way SB3's PPO is run on MuJoCo;
+- ``ours``: our PPO with its defaults (``--set key=value`` changes one, ``--label`` names the
+  variant so several can sit side by side).
+
+Per run it records the mean of the last 100 *training* episode returns (raw rewards; the number
+SB3's Monitor and our engine both report), and a deterministic evaluation of the final policy
+(10 episodes, seeds 10,000+). Every run writes one JSON file under ``--out`` as it finishes, so
+a long benchmark can be stopped and resumed (finished runs are skipped), and ``--summary``
+prints the table from whatever files are there. One torch thread per run; ``--workers`` runs at
+a time. Learning curves are deterministic per seed for ours; SB3's are too on one thread.
+
+    python benchmarks/ppo_vs_sb3.py --impl sb3 --seeds 0 1 2          # ~20-25 min per seed here
+    python benchmarks/ppo_vs_sb3.py --impl ours --seeds 0 1 2 --workers 2
+    python benchmarks/ppo_vs_sb3.py --impl ours --label kl-minibatch --set kl_stop=minibatch
+    python benchmarks/ppo_vs_sb3.py --summary
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+OUT = Path("reports/ppo_vs_sb3")
+EVAL_EPISODES = 10
+EVAL_SEED = 10_000
+
+
+def run_sb3(env_id: str, seed: int, steps: int) -> dict[str, Any]:
+    """SB3 PPO defaults in VecNormalize; returns the recorded figures."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    torch.set_num_threads(1)
+    venv = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make(env_id))]))
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)
+    model.learn(total_timesteps=steps)
+    monitor = venv.venv.envs[0]
+    assert isinstance(monitor, Monitor)
+    returns = monitor.get_episode_rewards()
+    venv.training, venv.norm_reward = False, False
+    evals = []
+    for k in range(EVAL_EPISODES):
+        env = gym.make(env_id)
+        obs, _ = env.reset(seed=EVAL_SEED + seed * EVAL_EPISODES + k)
+        total, done = 0.0, False
+        while not done:
+            action, _ = model.predict(venv.normalize_obs(obs[None]), deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action[0])
+            total += float(reward)
+            done = terminated or truncated
+        evals.append(total)
+    return {"returns": [float(r) for r in returns], "eval": evals}
+
+
+def run_ours(env_id: str, seed: int, steps: int, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Our PPO with its defaults plus ``overrides``; returns the recorded figures."""
+    from gppo.algorithms import Budget, train
+    from gppo.envs import EnvSpec
+    from gppo.evaluation import evaluate
+
+    env = EnvSpec(env_id, num_envs=8)
+    _, result = train("ppo", env, seed, Budget(steps), overrides)
+    ev = evaluate(result.agent, EnvSpec(env_id, num_envs=1), EVAL_EPISODES, seed=EVAL_SEED + seed)
+    return {"returns": [float(r) for r in result.episode_returns], "eval": list(ev.returns)}
+
+
+def job(impl: str, label: str, env_id: str, seed: int, steps: int, overrides: dict[str, Any]) -> str:
+    path = OUT / f"{env_id}-{label}-seed{seed}.json"
+    if path.exists():
+        return f"{path} exists, skipped"
+    t0 = time.perf_counter()
+    figures = run_sb3(env_id, seed, steps) if impl == "sb3" else run_ours(
+        env_id, seed, steps, overrides
+    )
+    record = {
+        "impl": impl,
+        "label": label,
+        "env": env_id,
+        "seed": seed,
+        "steps": steps,
+        "overrides": overrides,
+        "last100": float(np.mean(figures["returns"][-100:])),
+        "eval_mean": float(np.mean(figures["eval"])),
+        "episodes": len(figures["returns"]),
+        "wall_s": time.perf_counter() - t0,
+        **figures,
+    }
+    OUT.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record))
+    tmp.rename(path)
+    return f"{label} seed {seed}: last 100 {record['last100']:.0f}, eval {record['eval_mean']:.0f}"
+
+
+def summary() -> None:
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    for path in sorted(OUT.glob("*.json")):
+        rec = json.loads(path.read_text())
+        groups.setdefault((rec["env"], rec["label"], rec["steps"]), []).append(rec)
+    print("| env | variant | steps | seeds | last-100 training mean per seed | mean | eval mean |")
+    print("|---|---|---|---|---|---|---|")
+    for (env_id, label, steps), recs in groups.items():
+        recs.sort(key=lambda r: r["seed"])
+        per_seed = " / ".join(f"{r['last100']:.0f}" for r in recs)
+        mean = np.mean([r["last100"] for r in recs])
+        ev = np.mean([r["eval_mean"] for r in recs])
+        seeds = ",".join(str(r["seed"]) for r in recs)
+        print(f"| {env_id} | {label} | {steps:,} | {seeds} | {per_seed} | {mean:.0f} | {ev:.0f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--impl", choices=["ours", "sb3"], default="ours")
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--steps", type=int, default=1_000_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--label", default=None, help="name of the variant (default: the impl)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--summary", action="store_true", help="print the table and stop")
+    args = parser.parse_args()
+    if args.summary:
+        summary()
+        return
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = yaml.safe_load(value)
+    if overrides and args.impl == "sb3":
+        parser.error("--set applies to our PPO only: SB3 runs with its defaults")
+    label = args.label or args.impl
+    with ProcessPoolExecutor(args.workers) as pool:
+        futures = [
+            pool.submit(job, args.impl, label, args.env, seed, args.steps, overrides)
+            for seed in args.seeds
+        ]
+        for future in futures:
+            print(future.result(), flush=True)
+    summary()
+
+
+if __name__ == "__main__":
+    main()
