@@ -82,13 +82,15 @@ def run_ours(env_id: str, seed: int, steps: int, overrides: dict[str, Any]) -> d
     return {"returns": [float(r) for r in result.episode_returns], "eval": list(ev.returns)}
 
 
-def job(impl: str, label: str, env_id: str, seed: int, steps: int, overrides: dict[str, Any]) -> str:
+def job(
+    impl: str, label: str, env_id: str, seed: int, steps: int, overrides: dict[str, Any]
+) -> str:
     path = OUT / f"{env_id}-{label}-seed{seed}.json"
     if path.exists():
         return f"{path} exists, skipped"
     t0 = time.perf_counter()
-    figures = run_sb3(env_id, seed, steps) if impl == "sb3" else run_ours(
-        env_id, seed, steps, overrides
+    figures = (
+        run_sb3(env_id, seed, steps) if impl == "sb3" else run_ours(env_id, seed, steps, overrides)
     )
     record = {
         "impl": impl,

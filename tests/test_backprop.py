@@ -133,7 +133,7 @@ def test_ppo_terms_stop_early_on_kl_before_touching_grads() -> None:
         torch.randn(n),
         torch.randn(n),
     )
-    assert ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, 0.0, 0.01) is None
+    assert ppo_terms_and_grads(policy, value, batch, 0.2, 0.5, 0.0, 0.015) is None
     assert torch.all(flat_pi.grad == 1.0)  # type: ignore[union-attr]
 
 

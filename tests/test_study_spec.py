@@ -304,6 +304,22 @@ CASES = [
         id="hyperparameter-range",
     ),
     pytest.param(
+        "  - name: ddpg",
+        "  - name: gppo\n    overrides: {policy_hidden: []}",
+        "algorithms.1.overrides.policy_hidden",
+        "policy_hidden: []",
+        "gppo: policy_hidden needs at least one hidden layer",
+        id="gppo-no-hidden-layer",
+    ),
+    pytest.param(
+        "  - name: ddpg",
+        "  - name: gppo\n    overrides: {value_hidden: []}",
+        "algorithms.1.overrides.value_hidden",
+        "value_hidden: []",
+        "gppo: value_hidden needs at least one hidden layer",
+        id="gppo-no-value-hidden-layer",
+    ),
+    pytest.param(
         "      Pendulum-v1:",
         "      Hopper-v5:",
         "algorithms.0.env_overrides.Hopper-v5",

@@ -101,3 +101,10 @@ class ReplayBuffer:
             next_obs=torch.from_numpy(self.next_obs[idx]).to(device),
             terminated=torch.from_numpy(self.terminated[idx]).to(device),
         )
+
+
+def epoch_minibatches(n: int, batch_size: int, rng: np.random.Generator) -> list[Tensor]:
+    """One shuffled pass over ``n`` samples: index tensors of ``batch_size`` (the last smaller
+    when ``batch_size`` does not divide ``n``). Draws one permutation from ``rng``."""
+    perm = torch.from_numpy(rng.permutation(n))
+    return [perm[start : start + batch_size] for start in range(0, n, batch_size)]

@@ -13,9 +13,12 @@ transitions ``N`` in the rollout, as GPyTorch's DeepPredictiveLogLikelihood divi
 
 Rollouts act with the mixture policy (a component per env and per step, likelihood noise
 included) from cached factorisations, and GAE uses one Thompson-style sample of the value
-mixture per state (or its mean, by option). Defaults are the authors' Walker2d settings
-(DESIGN.md), except the architecture (the seed's two separate DSPPs by default; the authors'
-shared trunk by option) and the value-target normalisation that DESIGN.md found necessary.
+mixture per state (or its mean, by option). Defaults are the authors' Walker2d settings, except
+the architecture (the seed's two separate DSPPs by default; the authors' shared trunk by
+option), the value-target normalisation without which the GP critic lags far behind the returns
+(its output scale starts at 1), and KL early stopping by the same rule as our PPO's (Spinning
+Up's: once the policy's KL over the whole rollout is above the limit, only the value side
+trains), so that a study compares like with like.
 """
 
 from __future__ import annotations
@@ -31,15 +34,16 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Rollout
+from gppo.algorithms.buffers import Rollout, epoch_minibatches
+from gppo.algorithms.early_stopping import KLStop, KLStopRule, approx_kl
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
-from gppo.algorithms.ppo import ValueScale, flatten_rollout, minibatch_indices
+from gppo.algorithms.ppo import ValueScale, flatten_rollout
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop, run_iterations
 from gppo.envs.make import EnvSpec
 from gppo.models.dspp import CovarianceKind, NumericalError
-from gppo.models.flat import clip_grad_norm, flatten_parameters
+from gppo.models.flat import clip_grad_norm, flatten_tensors
 from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
 
 log = logging.getLogger(__name__)
@@ -56,7 +60,13 @@ class GPPOConfig:
     gae_lambda: float = 0.9
     clip_eps: float = 0.156
     target_kl: float | None = 0.01
-    """Stop an update's epochs when a minibatch's approximate KL exceeds 1.5x this."""
+    """KL early stopping: the policy stops once the approximate KL exceeds 1.5x this (see
+    ``kl_stop``); ``None`` disables early stopping."""
+    kl_stop: KLStopRule = "rollout"
+    """How ``target_kl`` is applied, as PPO's ``kl_stop``: ``"rollout"`` (default) measures the
+    KL over the whole rollout after each epoch and then trains only the value side (its own
+    layers, mixture weights and noise; a shared trunk is left alone, since the policy reads it);
+    ``"minibatch"`` (SB3's rule) ends the whole update at the first minibatch above the limit."""
     lr: float = 2.54e-3
     vf_coef: float = 0.574
     """c1: weight of the value mixture's negative log-likelihood."""
@@ -98,10 +108,19 @@ class GPPOConfig:
             raise ValueError("gppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.beta < 0 or self.vf_coef < 0 or self.ent_coef < 0:
             raise ValueError("gppo: beta, vf_coef and ent_coef must be >= 0")
+        if self.target_kl is not None and self.target_kl <= 0:
+            raise ValueError(f"gppo: target_kl must be positive or null, got {self.target_kl}")
         for name in ("policy_hidden", "value_hidden"):
             widths = getattr(self, name)
             if widths is not None and any(w <= 0 for w in widths):
                 raise ValueError(f"gppo: {name} widths must be positive, got {widths}")
+            # A DSPP's sigma points are quadrature over a hidden layer's output: with none, the
+            # model has no mixture to sample from (and is a plain sparse GP, not a DSPP).
+            if widths is not None and len(widths) == 0:
+                raise ValueError(
+                    f"gppo: {name} needs at least one hidden layer (a DSPP's sigma points act "
+                    f"on it), got []; omit it for the default (act_dim,)"
+                )
 
 
 def build_modules(config: GPPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
@@ -131,8 +150,10 @@ def gppo_loss(
     model: GPActorCritic,
     batch: dict[str, Tensor],
     num_data: int,
+    kl_limit: float | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]] | None:
-    """The minibatch loss (module docstring) and its terms; ``None`` to stop early on KL.
+    """The minibatch loss (module docstring) and its terms; ``None`` when ``kl_limit`` is given
+    and the minibatch's approximate KL exceeds it (SB3's early stopping).
 
     ``batch`` holds ``obs (B, obs_dim)``, ``actions (B, A)``, ``log_probs (B,)``,
     ``advantages (B,)`` and ``targets (B,)`` (normalised value targets).
@@ -142,7 +163,7 @@ def gppo_loss(
     surrogate = clipped_surrogate(
         policy.log_prob(batch["actions"]), batch["log_probs"], batch["advantages"], config.clip_eps
     )
-    if config.target_kl is not None and surrogate.approx_kl.item() > 1.5 * config.target_kl:
+    if kl_limit is not None and surrogate.approx_kl.item() > kl_limit:
         return None
     value_nll = -value.log_prob(batch["targets"].unsqueeze(-1)).mean()
     entropy = policy.entropy_lower_bound().mean()
@@ -162,6 +183,34 @@ def gppo_loss(
         "clip_fraction": surrogate.clip_fraction,
     }
     return loss, terms
+
+
+def gppo_value_loss(
+    config: GPPOConfig, model: GPActorCritic, batch: dict[str, Tensor], num_data: int
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """The value side's part of the loss, for steps after the policy has stopped:
+    ``c1 * E[-log p_dspp(V_target | s)] + beta * KL(value-only layers) / N``.
+
+    ``batch`` needs ``obs (B, obs_dim)`` and ``targets (B,)``.
+    """
+    value = model.value(model.factorise(policy=False), batch["obs"])
+    value_nll = -value.log_prob(batch["targets"].unsqueeze(-1)).mean()
+    loss = config.vf_coef * value_nll + config.beta * model.value_kl_divergence() / num_data
+    return loss, {"loss/value_nll": value_nll}
+
+
+@torch.no_grad()
+def rollout_approx_kl(model: GPActorCritic, data: dict[str, Tensor]) -> float:
+    """The approximate KL between the rollout's policy and the current one over the whole
+    rollout: ``data`` holds ``obs (N, obs_dim)``, ``actions (N, A)``, ``log_probs (N,)``."""
+    factors = model.factorise(value=False)
+    log_probs = [
+        model.policy(factors, data["obs"][start : start + 1024]).log_prob(
+            data["actions"][start : start + 1024]
+        )
+        for start in range(0, data["obs"].shape[0], 1024)  # bounded memory on long rollouts
+    ]
+    return float(approx_kl(torch.cat(log_probs), data["log_probs"]))
 
 
 @torch.no_grad()
@@ -207,42 +256,70 @@ def check_finite(model: nn.Module) -> None:
 def update(
     config: GPPOConfig,
     model: GPActorCritic,
-    optimizer: torch.optim.Optimizer,
+    optimizers: dict[str, torch.optim.Optimizer],
     data: dict[str, Tensor],
     rng: np.random.Generator,
     env_steps: int,
 ) -> dict[str, float]:
-    """Minibatch epochs of the GPPO loss; raises :class:`NumericalError` on a NaN loss."""
+    """Minibatch epochs of the GPPO loss with KL early stopping (``config.kl_stop``).
+
+    ``optimizers`` holds ``policy`` (every parameter the policy depends on) and ``value`` (the
+    value-only ones), each over one flat parameter, so the value side can step alone. Raises
+    :class:`NumericalError` on a NaN loss or parameter.
+    """
     n = len(data["targets"])
-    flat_params = [p for group in optimizer.param_groups for p in group["params"]]
+    policy_params = optimizers["policy"].param_groups[0]["params"]
+    value_params = optimizers["value"].param_groups[0]["params"]
+    stop = KLStop(config.kl_stop, config.target_kl)
     sums: dict[str, float] = {}
-    n_batches, epochs_done = 0, 0
-    for epoch, idx in minibatch_indices(n, config.minibatch_size, config.epochs, rng):
-        batch = {k: data[k][idx] for k in ("obs", "actions", "log_probs", "advantages", "targets")}
-        out = gppo_loss(config, model, batch, n)
-        if out is None:
+    counts: dict[str, int] = {}
+    steps, policy_steps, epochs_begun = 0, 0, 0
+    for epoch in range(config.epochs):
+        for idx in epoch_minibatches(n, config.minibatch_size, rng):
+            batch = {
+                k: data[k][idx] for k in ("obs", "actions", "log_probs", "advantages", "targets")
+            }
+            stepping_policy = stop.policy_active
+            if stepping_policy:
+                out = gppo_loss(config, model, batch, n, stop.minibatch_limit)
+                if out is None:  # SB3's rule: the whole update ends here
+                    stop.stop_update()
+                    break
+            else:
+                out = gppo_value_loss(config, model, batch, n)
+            loss, terms = out
+            if not torch.isfinite(loss):
+                raise NumericalError(
+                    f"GPPO loss is {loss.item()} at env step {env_steps} (epoch {epoch}, "
+                    f"minibatch {steps}); terms: "
+                    + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
+                )
+            for optimizer in optimizers.values():  # in place: the grads are views (flat.py)
+                optimizer.zero_grad(set_to_none=False)
+            loss.backward()  # type: ignore[no-untyped-call]  # torch stubs
+            stepped = policy_params + value_params if stepping_policy else value_params
+            if config.max_grad_norm is not None:
+                clip_grad_norm(stepped, config.max_grad_norm)
+            if stepping_policy:
+                optimizers["policy"].step()
+            optimizers["value"].step()
+            if not all(bool(torch.isfinite(p).all()) for p in stepped):
+                check_finite(model)  # names the parameter
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v.item()
+                counts[k] = counts.get(k, 0) + 1
+            steps, epochs_begun = steps + 1, epoch + 1
+            policy_steps += int(stepping_policy)
+        if stop.ended:
             break
-        loss, terms = out
-        if not torch.isfinite(loss):
-            raise NumericalError(
-                f"GPPO loss is {loss.item()} at env step {env_steps} (epoch {epoch}, "
-                f"minibatch {n_batches}); terms: "
-                + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
-            )
-        optimizer.zero_grad(set_to_none=False)  # in place: the grads are views (models/flat.py)
-        loss.backward()  # type: ignore[no-untyped-call]  # torch stubs
-        if config.max_grad_norm is not None:
-            clip_grad_norm(flat_params, config.max_grad_norm)
-        optimizer.step()
-        if not bool(torch.isfinite(flat_params[0]).all()):
-            check_finite(model)  # names the parameter
-        for k, v in terms.items():
-            sums[k] = sums.get(k, 0.0) + v.item()
-        n_batches += 1
-        epochs_done = epoch + 1
-    metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
-    metrics["epochs"] = float(epochs_done)
-    metrics["minibatches"] = float(n_batches)
+        stop.end_epoch(lambda: rollout_approx_kl(model, data))
+    metrics = {k: v / counts[k] for k, v in sums.items()}
+    if stop.rollout_kl == stop.rollout_kl:  # measured (not NaN)
+        metrics["rollout_kl"] = stop.rollout_kl
+    metrics["epochs"] = float(epochs_begun)
+    metrics["policy_epochs"] = float(stop.policy_epochs)
+    metrics["minibatches"] = float(steps)
+    metrics["policy_minibatches"] = float(policy_steps)
     return metrics
 
 
@@ -262,12 +339,17 @@ def train(
     model = modules["model"]
     assert isinstance(model, GPActorCritic)
     model.to(device)
-    optimizer = torch.optim.Adam(
-        [flatten_parameters(model)],
-        lr=config.lr,
-        eps=config.adam_eps,
-        fused=device.type in ("cpu", "cuda"),
-    )
+    # Two flat parameters (gppo.models.flat): what the policy depends on, and the value-only
+    # rest, each with its own Adam so that the value side can step alone (KL early stopping).
+    optimizers: dict[str, torch.optim.Optimizer] = {
+        name: torch.optim.Adam(
+            [flatten_tensors(params)],
+            lr=config.lr,
+            eps=config.adam_eps,
+            fused=device.type in ("cpu", "cuda"),
+        )
+        for name, params in zip(("policy", "value"), model.parameter_split(), strict=True)
+    }
     value_scale = ValueScale(config.normalize_values)
     generator = torch.Generator(device).manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -317,7 +399,7 @@ def train(
         data["targets"] = value_scale.to_normalised(data["returns"])
         if config.normalize_advantages:
             data["advantages"] = normalise_advantages(data["advantages"])
-        metrics |= update(config, model, optimizer, data, rng, loop.env_steps)
+        metrics |= update(config, model, optimizers, data, rng, loop.env_steps)
         acting.invalidate()  # the agent handed to callbacks must act with the new parameters
         metrics["time/rollout_s"] = t1 - t0
         metrics["time/update_s"] = time.perf_counter() - t1
@@ -333,7 +415,7 @@ def train(
     return TrainResult(
         agent=agent,
         modules=modules,
-        optimizers={"optimizer": optimizer},
+        optimizers=optimizers,
         env_steps=loop.env_steps,
         episodes=loop.tracker.count,
         episode_returns=returns,

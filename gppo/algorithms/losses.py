@@ -65,8 +65,16 @@ def explained_variance(predicted: Tensor, targets: Tensor) -> float:
     return float(1.0 - (targets - predicted).var() / var_y)
 
 
+class PolicyTerms(NamedTuple):
+    """PPO's clipped surrogate on one minibatch and its diagnostics (scalar tensors)."""
+
+    policy_loss: Tensor
+    approx_kl: Tensor
+    clip_fraction: Tensor
+
+
 class PPOTerms(NamedTuple):
-    """PPO's loss on one minibatch and its diagnostics (floats, already read off)."""
+    """PPO's loss on one minibatch and its diagnostics (scalar tensors)."""
 
     policy_loss: Tensor
     value_loss: Tensor
@@ -74,28 +82,37 @@ class PPOTerms(NamedTuple):
     clip_fraction: Tensor
 
 
+def gaussian_policy_log_probs(policy: GaussianPolicy, obs: Tensor, actions: Tensor) -> Tensor:
+    """``log pi(actions | obs)`` under the current parameters, without autograd: ``(B,)``.
+
+    Args:
+        obs: ``(B, obs_dim)`` normalised observations; actions: ``(B, act_dim)``.
+    """
+    with torch.no_grad():
+        mean = mlp_forward(policy.mean_net, obs)[0]
+        z = (actions - mean) * torch.exp(-policy.log_std)
+        return -0.5 * z.square().sum(-1) - policy.log_std.sum() - 0.5 * _LOG_2PI * z.shape[-1]
+
+
 @torch.no_grad()
-def ppo_terms_and_grads(
+def policy_terms_and_grads(
     policy: GaussianPolicy,
-    value: ValueNet,
     batch: Minibatch,
     clip_eps: float,
-    vf_coef: float,
     ent_coef: float,
-    target_kl: float | None,
-) -> PPOTerms | None:
-    """PPO's joint loss ``L = L_clip + vf_coef * L_vf - ent_coef * H`` and its exact gradient.
+    kl_limit: float | None,
+) -> PolicyTerms | None:
+    """The clipped surrogate minus ``ent_coef * H`` and its exact gradient, by hand.
 
-    The same loss as :func:`clipped_surrogate` plus ``0.5 * mean((V - target)^2)`` and the
-    Gaussian entropy, differentiated by hand (``tests/test_backprop.py`` checks it against
-    autograd); the gradients are written into every parameter's ``.grad``.
+    The same loss as :func:`clipped_surrogate` plus the Gaussian entropy bonus; the gradients
+    are written into the policy parameters' ``.grad`` (``tests/test_backprop.py`` checks them
+    against autograd). With ``log p = -0.5 * sum(z^2) - sum(log_std) - const`` and
+    ``z = (a - mu) / std``: ``d log p / d mu = z / std`` and ``d log p / d log_std = z^2 - 1``.
+    The clipped term passes gradient ``-r * A / B`` to ``log p`` exactly where the unclipped
+    term is the minimum.
 
-    With ``log p = -0.5 * sum(z^2) - sum(log_std) - const`` and ``z = (a - mu) / std``:
-    ``d log p / d mu = z / std`` and ``d log p / d log_std = z^2 - 1``. The clipped term passes
-    gradient ``-r * A / B`` to ``log p`` exactly where the unclipped term is the minimum.
-
-    Returns ``None``, before touching any gradient, when the minibatch's approximate KL exceeds
-    ``1.5 * target_kl`` (early stopping).
+    Returns ``None``, before touching any gradient, when ``kl_limit`` is given and the
+    minibatch's approximate KL exceeds it (SB3's early stopping).
     """
     n = batch.obs.shape[0]
     mean, pol_saved = mlp_forward(policy.mean_net, batch.obs)
@@ -105,21 +122,49 @@ def ppo_terms_and_grads(
     log_ratio = log_probs - batch.log_probs
     ratio = log_ratio.exp()
     approx_kl = ((ratio - 1.0) - log_ratio).mean()
-    if target_kl is not None and approx_kl.item() > 1.5 * target_kl:
+    if kl_limit is not None and approx_kl.item() > kl_limit:
         return None
     unclipped = ratio * batch.advantages
     clipped = ratio.clamp(1.0 - clip_eps, 1.0 + clip_eps) * batch.advantages
     policy_loss = -torch.minimum(unclipped, clipped).mean()
-    v, val_saved = mlp_forward(value.net, batch.obs)
-    v_err = v.squeeze(-1) - batch.returns
-    value_loss = 0.5 * v_err.square().mean()
-
     d_logp = torch.where(unclipped <= clipped, unclipped, 0.0).mul_(-1.0 / n)  # (B,)
     mlp_backward(policy.mean_net, pol_saved, d_logp.unsqueeze(-1) * z * inv_std)
     assert policy.log_std.grad is not None
     # d/d log_std of sum_i d_logp_i * log p_i, minus ent_coef * dH/dlog_std (= 1 per dim).
     torch.sum(d_logp.unsqueeze(-1) * (z.square() - 1.0), dim=0, out=policy.log_std.grad)
     policy.log_std.grad.sub_(ent_coef)
-    mlp_backward(value.net, val_saved, v_err.mul_(vf_coef / n).unsqueeze(-1))
     clip_fraction = ((ratio - 1.0).abs() > clip_eps).float().mean()
-    return PPOTerms(policy_loss, value_loss, approx_kl, clip_fraction)
+    return PolicyTerms(policy_loss, approx_kl, clip_fraction)
+
+
+@torch.no_grad()
+def value_loss_and_grads(value: ValueNet, obs: Tensor, targets: Tensor, vf_coef: float) -> Tensor:
+    """``0.5 * mean((V(obs) - targets)^2)`` (returned) and the gradient of ``vf_coef`` times it,
+    written into the value network's ``.grad``. ``obs: (B, obs_dim)``, ``targets: (B,)``."""
+    v, saved = mlp_forward(value.net, obs)
+    v_err = v.squeeze(-1) - targets
+    loss = 0.5 * v_err.square().mean()
+    mlp_backward(value.net, saved, v_err.mul_(vf_coef / obs.shape[0]).unsqueeze(-1))
+    return loss
+
+
+def ppo_terms_and_grads(
+    policy: GaussianPolicy,
+    value: ValueNet,
+    batch: Minibatch,
+    clip_eps: float,
+    vf_coef: float,
+    ent_coef: float,
+    kl_limit: float | None,
+) -> PPOTerms | None:
+    """PPO's joint loss ``L = L_clip + vf_coef * L_vf - ent_coef * H`` and its exact gradient:
+    :func:`policy_terms_and_grads` then :func:`value_loss_and_grads` on ``batch.returns``.
+
+    Returns ``None``, before touching any gradient, when the minibatch's approximate KL exceeds
+    ``kl_limit``.
+    """
+    terms = policy_terms_and_grads(policy, batch, clip_eps, ent_coef, kl_limit)
+    if terms is None:
+        return None
+    value_loss = value_loss_and_grads(value, batch.obs, batch.returns, vf_coef)
+    return PPOTerms(terms.policy_loss, value_loss, terms.approx_kl, terms.clip_fraction)

@@ -1,17 +1,17 @@
 """Proximal Policy Optimisation (clip variant) with GAE, read top to bottom.
 
 Defaults follow the seed document ``001`` (Spinning Up's PPO): clip 0.2, GAE gamma 0.99 and
-lambda 0.97, KL early stopping at target 0.01, Adam 3e-4 for the policy and 1e-3 for the value
-function, 64x64 MLPs. The update is minibatch SGD over several epochs, as in most
-implementations (CleanRL, SB3); Spinning Up's full-batch variant is ``minibatch_size`` equal to
-the rollout size.
+lambda 0.97, KL early stopping at target 0.01 by Spinning Up's rule (the policy stops once its
+KL over the whole rollout exceeds 1.5x the target; the value function trains on), Adam 3e-4 for
+the policy and 1e-3 for the value function, 64x64 MLPs. The update is minibatch SGD over several
+epochs, as in most implementations (CleanRL, SB3); Spinning Up's full-batch variant is
+``minibatch_size`` equal to the rollout size.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,8 +20,15 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Minibatch, Rollout
-from gppo.algorithms.losses import explained_variance, normalise_advantages, ppo_terms_and_grads
+from gppo.algorithms.buffers import Minibatch, Rollout, epoch_minibatches
+from gppo.algorithms.early_stopping import KLStop, KLStopRule, approx_kl
+from gppo.algorithms.losses import (
+    explained_variance,
+    gaussian_policy_log_probs,
+    normalise_advantages,
+    policy_terms_and_grads,
+    value_loss_and_grads,
+)
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
@@ -46,8 +53,14 @@ class PPOConfig:
     gae_lambda: float = 0.97
     clip_eps: float = 0.2
     target_kl: float | None = 0.01
-    """Stop the update's epochs once a minibatch's approximate KL exceeds 1.5x this (as
-    Spinning Up and SB3 do); ``None`` disables early stopping."""
+    """KL early stopping: the policy stops once the approximate KL exceeds 1.5x this (see
+    ``kl_stop``); ``None`` disables early stopping."""
+    kl_stop: KLStopRule = "rollout"
+    """How ``target_kl`` is applied. ``"rollout"`` (Spinning Up's rule, the default): after each
+    epoch the KL is measured over the whole rollout, and once it is above the limit the policy
+    takes no more steps while the value function trains for all its epochs. ``"minibatch"``
+    (SB3's rule): a minibatch whose KL is above the limit ends the whole update, value function
+    included (``gppo.algorithms.early_stopping``)."""
     policy_lr: float = 3e-4
     value_lr: float = 1e-3
     vf_coef: float = 0.5
@@ -75,6 +88,8 @@ class PPOConfig:
             raise ValueError("ppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.clip_eps <= 0:
             raise ValueError(f"ppo: clip_eps must be positive, got {self.clip_eps}")
+        if self.target_kl is not None and self.target_kl <= 0:
+            raise ValueError(f"ppo: target_kl must be positive or null, got {self.target_kl}")
 
 
 def build_modules(config: PPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:
@@ -85,19 +100,6 @@ def build_modules(config: PPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn
         ),
         "value": ValueNet(obs_dim, config.hidden, config.activation),
     }
-
-
-def minibatch_indices(
-    n: int, batch_size: int, epochs: int, rng: np.random.Generator
-) -> Iterator[tuple[int, Tensor]]:
-    """``(epoch, indices)`` for ``epochs`` shuffled passes over ``n`` samples.
-
-    The last minibatch of a pass is smaller when ``batch_size`` does not divide ``n``.
-    """
-    for epoch in range(epochs):
-        perm = torch.from_numpy(rng.permutation(n))
-        for start in range(0, n, batch_size):
-            yield epoch, perm[start : start + batch_size]
 
 
 class ValueScale:
@@ -168,51 +170,94 @@ def update(
     config: PPOConfig,
     policy: GaussianPolicy,
     value: ValueNet,
-    optimizer: torch.optim.Optimizer,
+    optimizers: dict[str, torch.optim.Optimizer],
     data: dict[str, Tensor],
     value_scale: ValueScale,
     rng: np.random.Generator,
 ) -> dict[str, float]:
-    """Minibatch epochs of the clipped objective; returns the update's diagnostics."""
+    """Minibatch epochs of the clipped objective with KL early stopping (``config.kl_stop``).
+
+    Args:
+        optimizers: ``policy`` and ``value``, each over its network's one flat parameter, so
+            that the value function can step alone once the policy has stopped.
+        data: the flattened rollout (:func:`flatten_rollout`), ``(T * N, ...)`` tensors.
+
+    Returns:
+        The update's diagnostics: losses and minibatch KL averaged over the steps that took
+        them, ``rollout_kl`` (the last whole-rollout KL measured; absent under the
+        ``minibatch`` rule or without a target), ``epochs`` (value epochs begun),
+        ``policy_epochs`` and minibatch counts.
+    """
     value_scale.update(data["returns"].cpu().numpy())
     targets = value_scale.to_normalised(data["returns"])
     advantages = data["advantages"]
     if config.normalize_advantages:
         advantages = normalise_advantages(advantages)
-    flat_params = [p for group in optimizer.param_groups for p in group["params"]]
+    policy_params = optimizers["policy"].param_groups[0]["params"]
+    value_params = optimizers["value"].param_groups[0]["params"]
+    stop = KLStop(config.kl_stop, config.target_kl)
     sums = {"loss/policy": 0.0, "loss/value": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
-    n_batches, epochs_done = 0, 0
-    for epoch, idx in minibatch_indices(len(targets), config.minibatch_size, config.epochs, rng):
-        mb = Minibatch(
-            data["obs"][idx],
-            data["actions"][idx],
-            data["log_probs"][idx],
-            advantages[idx],
-            targets[idx],
-        )
-        # Loss and exact gradients by hand (losses.py): autograd's per-op cost dominates here.
-        terms = ppo_terms_and_grads(
-            policy, value, mb, config.clip_eps, config.vf_coef, config.ent_coef, config.target_kl
-        )
-        if terms is None:
-            break  # early stop: the policy has moved far enough from the one that collected
-        if config.max_grad_norm is not None:
-            clip_grad_norm(flat_params, config.max_grad_norm)
-        optimizer.step()
-        sums["loss/policy"] += terms.policy_loss.item()
-        sums["loss/value"] += terms.value_loss.item()
-        sums["approx_kl"] += terms.approx_kl.item()
-        sums["clip_fraction"] += terms.clip_fraction.item()
-        n_batches += 1
-        epochs_done = epoch + 1
-    metrics = {k: v / max(n_batches, 1) for k, v in sums.items()}
+    policy_steps, value_steps, epochs_begun = 0, 0, 0
+
+    def rollout_kl() -> float:
+        log_probs = gaussian_policy_log_probs(policy, data["obs"], data["actions"])
+        return float(approx_kl(log_probs, data["log_probs"]))
+
+    for epoch in range(config.epochs):
+        for idx in epoch_minibatches(len(targets), config.minibatch_size, rng):
+            mb = Minibatch(
+                data["obs"][idx],
+                data["actions"][idx],
+                data["log_probs"][idx],
+                advantages[idx],
+                targets[idx],
+            )
+            # Losses and exact gradients by hand (losses.py): autograd's per-op cost dominates.
+            stepping_policy = stop.policy_active
+            if stepping_policy:
+                terms = policy_terms_and_grads(
+                    policy, mb, config.clip_eps, config.ent_coef, stop.minibatch_limit
+                )
+                if terms is None:  # SB3's rule: the whole update ends here
+                    stop.stop_update()
+                    break
+                sums["loss/policy"] += terms.policy_loss.item()
+                sums["approx_kl"] += terms.approx_kl.item()
+                sums["clip_fraction"] += terms.clip_fraction.item()
+                policy_steps += 1
+            sums["loss/value"] += value_loss_and_grads(
+                value, mb.obs, mb.returns, config.vf_coef
+            ).item()
+            value_steps, epochs_begun = value_steps + 1, epoch + 1
+            if config.max_grad_norm is not None:
+                # Jointly while both train (as one optimiser over both networks would clip).
+                clip_grad_norm(
+                    policy_params + value_params if stepping_policy else value_params,
+                    config.max_grad_norm,
+                )
+            if stepping_policy:
+                optimizers["policy"].step()
+            optimizers["value"].step()
+        if stop.ended:
+            break
+        stop.end_epoch(rollout_kl)
+    metrics = {
+        "loss/policy": sums["loss/policy"] / max(policy_steps, 1),
+        "approx_kl": sums["approx_kl"] / max(policy_steps, 1),
+        "clip_fraction": sums["clip_fraction"] / max(policy_steps, 1),
+        "loss/value": sums["loss/value"] / max(value_steps, 1),
+    }
     with torch.no_grad():
         predicted = value_scale.to_returns(value(data["obs"]))
         metrics["explained_variance"] = explained_variance(predicted, data["returns"])
         metrics["entropy"] = float(gaussian_entropy(policy.log_std))
         metrics["policy_std"] = float(policy.log_std.exp().mean())
-    metrics["epochs"] = float(epochs_done)
-    metrics["minibatches"] = float(n_batches)
+    if stop.rollout_kl == stop.rollout_kl:  # measured (not NaN)
+        metrics["rollout_kl"] = stop.rollout_kl
+    metrics["epochs"] = float(epochs_begun)
+    metrics["policy_epochs"] = float(stop.policy_epochs)
+    metrics["minibatches"] = float(value_steps)
+    metrics["policy_minibatches"] = float(policy_steps)
     return metrics
 
 
@@ -233,15 +278,16 @@ def train(
     assert isinstance(policy, GaussianPolicy) and isinstance(value, ValueNet)
     for module in modules.values():
         module.to(device)
-    # One flat tensor per network, so Adam and clipping run once per network, not per weight.
-    optimizer = torch.optim.Adam(
-        [
-            {"params": [flatten_parameters(policy)], "lr": config.policy_lr},
-            {"params": [flatten_parameters(value)], "lr": config.value_lr},
-        ],
-        eps=config.adam_eps,
-        fused=device.type in ("cpu", "cuda"),
-    )
+    # One flat tensor per network, so Adam and clipping run once per network, not per weight;
+    # one optimiser per network, so the value function can step alone (KL early stopping).
+    fused = device.type in ("cpu", "cuda")
+    optimizers: dict[str, torch.optim.Optimizer] = {
+        name: torch.optim.Adam([flatten_parameters(net)], lr=lr, eps=config.adam_eps, fused=fused)
+        for name, net, lr in (
+            ("policy", policy, config.policy_lr),
+            ("value", value, config.value_lr),
+        )
+    }
     value_scale = ValueScale(config.normalize_values)
     generator = torch.Generator(device).manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -273,7 +319,7 @@ def train(
         loop.collect(rollout, steps, policy_step, value_fn)
         t1 = time.perf_counter()
         data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
-        metrics = update(config, policy, value, optimizer, data, value_scale, rng)
+        metrics = update(config, policy, value, optimizers, data, value_scale, rng)
         metrics["time/rollout_s"] = t1 - t0
         metrics["time/update_s"] = time.perf_counter() - t1
         return metrics
@@ -288,7 +334,7 @@ def train(
     return TrainResult(
         agent=agent,
         modules=modules,
-        optimizers={"optimizer": optimizer},
+        optimizers=optimizers,
         env_steps=loop.env_steps,
         episodes=loop.tracker.count,
         episode_returns=returns,

@@ -10,6 +10,8 @@ so backward writes straight into the flat gradient; ``zero_grad`` must therefore
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
@@ -21,7 +23,13 @@ def flatten_parameters(module: nn.Module) -> nn.Parameter:
     of ``module.parameters()``. Move the module to its device before calling this: ``.to()``
     afterwards would break the views. ``load_state_dict`` copies in place and keeps them.
     """
-    params = [p for p in module.parameters() if p.requires_grad]
+    return flatten_tensors([p for p in module.parameters() if p.requires_grad])
+
+
+def flatten_tensors(params: Sequence[nn.Parameter]) -> nn.Parameter:
+    """Make ``params`` views of one flat parameter and return it (as :func:`flatten_parameters`
+    does for a whole module); used where a model's parameters split into groups that step
+    separately."""
     if not params:
         raise ValueError("flatten_parameters: the module has no trainable parameters")
     device, dtype = params[0].device, params[0].dtype

@@ -189,23 +189,56 @@ class GPActorCritic(nn.Module):
         """``(1,)`` likelihood noise variance of the value output."""
         return NOISE_FLOOR + F.softplus(self.raw_value_noise)
 
-    def factorise(self) -> Factors:
-        """Factorise every layer once (under ``no_grad`` for a frozen rollout cache)."""
+    def factorise(self, policy: bool = True, value: bool = True) -> Factors:
+        """Factorise every layer once (under ``no_grad`` for a frozen rollout cache).
+
+        ``policy=False`` or ``value=False`` leaves that side's factors empty (a value-only step
+        needs no policy factors); a shared trunk is factorised whenever either side is.
+        """
         if self.architecture == "separate":
-            return Factors(self.policy_net.factorise(), self.value_net.factorise(), [])
+            return Factors(
+                self.policy_net.factorise() if policy else [],
+                self.value_net.factorise() if value else [],
+                [],
+            )
         return Factors(
-            self.policy_head.factorise(), self.value_head.factorise(), self.trunk.factorise()
+            self.policy_head.factorise() if policy else [],
+            self.value_head.factorise() if value else [],
+            self.trunk.factorise() if policy or value else [],
+        )
+
+    def _value_only_parts(self) -> list[SigmaPointNetwork]:
+        """The networks that shape the value and nothing else (not a shared trunk)."""
+        return [self.value_net if self.architecture == "separate" else self.value_head]
+
+    def parameter_split(self) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+        """``(policy_side, value_only)``: the parameters a value-only step must leave alone
+        (everything the policy depends on: its layers, a shared trunk, shared or policy mixture
+        weights, the policy noise) and the rest (the value's own layers, weights and noise)."""
+        value_ids = {id(p) for part in self._value_only_parts() for p in part.parameters()}
+        value_ids.add(id(self.raw_value_noise))
+        if self.architecture == "separate":
+            value_ids.add(id(self.raw_value_weights))
+        params = [p for p in self.parameters() if p.requires_grad]
+        return (
+            [p for p in params if id(p) not in value_ids],
+            [p for p in params if id(p) in value_ids],
         )
 
     def kl_divergence(self) -> Tensor:
         """Sum of every layer's KL, each counted once (the authors' code counted the trunk's
-        twice, DESIGN.md)."""
+        twice)."""
         nets = (
             [self.policy_net, self.value_net]
             if self.architecture == "separate"
             else [self.trunk, self.policy_head, self.value_head]
         )
         return torch.stack([net.kl_divergence() for net in nets]).sum()
+
+    def value_kl_divergence(self) -> Tensor:
+        """The KL of the value-only layers (the part of :meth:`kl_divergence` that a value-only
+        step can change)."""
+        return torch.stack([net.kl_divergence() for net in self._value_only_parts()]).sum()
 
     def _trunk(self, f: Factors, obs: Tensor) -> tuple[Tensor, Tensor]:
         mean, var = self.trunk.first_layer(f.trunk, obs)
