@@ -301,3 +301,86 @@ def test_vector_env_rejects_bad_perturbation_in_this_process() -> None:
     """make_vector_env validates before building sub-envs, with the same UsageError."""
     with pytest.raises(UsageError, match="Pendulum-v1"):
         make_vector_env(EnvSpec("Pendulum-v1", parse_perturbation("mass=2"), num_envs=2))
+
+
+def _compiled_with(env_id: str, mass: float, friction: float, gravity: Any) -> Any:
+    """The env's model compiled by MuJoCo from its XML with the edited values written into the
+    spec: every body's inertial made explicit (mass and principal inertia times ``mass``, the
+    nominal frame), every geom's friction times ``friction``, ``gravity`` as the option."""
+    import mujoco
+
+    env = gym.make(env_id, disable_env_checker=True)
+    nominal = env.unwrapped.model  # type: ignore[attr-defined]
+    spec = mujoco.MjSpec.from_file(env.unwrapped.fullpath)  # type: ignore[attr-defined]
+    env.close()
+    # The tasks' XML says inertiafromgeom="true", which would overwrite explicit inertials.
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    for body in spec.bodies[1:]:  # bodies[0] is the world
+        i = mujoco.mj_name2id(nominal, mujoco.mjtObj.mjOBJ_BODY, body.name)
+        body.explicitinertial = True
+        body.mass = nominal.body_mass[i] * mass
+        body.inertia = nominal.body_inertia[i] * mass
+        body.ipos, body.iquat = nominal.body_ipos[i], nominal.body_iquat[i]
+    for geom in spec.geoms:
+        geom.friction = np.asarray(geom.friction) * friction
+    spec.option.gravity = gravity
+    return spec.compile()
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Humanoid-v5"])
+@pytest.mark.parametrize(
+    ("text", "mass", "friction", "gravity"),
+    [
+        ("mass=1.5", 1.5, 1.0, (0, 0, -9.81)),
+        ("mass=2", 2.0, 1.0, (0, 0, -9.81)),
+        ("gravity=moon,mass=0.5,friction=0.8", 0.5, 0.8, (0, 0, -1.62)),
+    ],
+)
+def test_an_edited_model_equals_one_compiled_with_the_edited_values(
+    env_id: str, text: str, mass: float, friction: float, gravity: Any
+) -> None:
+    """Derived constants (subtree masses, the invweight0 contact constants, mean mass and
+    inertia),
+    the subtree CoM at qpos0 and 100 control steps of a fixed action sequence, falling into
+    contact, agree with MuJoCo's own compilation of the edited model within 1e-8."""
+    import mujoco
+
+    env = make_env(env_id, parse_perturbation(text))
+    ours = env.unwrapped.model  # type: ignore[attr-defined]
+    frame_skip = env.unwrapped.frame_skip  # type: ignore[attr-defined]
+    env.close()
+    ref = _compiled_with(env_id, mass, friction, gravity)
+    for field in ("body_mass", "body_inertia", "body_subtreemass", "body_invweight0"):
+        np.testing.assert_allclose(getattr(ours, field), getattr(ref, field), rtol=1e-8, atol=0)
+    for field in ("dof_invweight0", "geom_friction"):
+        np.testing.assert_allclose(getattr(ours, field), getattr(ref, field), rtol=1e-8, atol=0)
+    np.testing.assert_allclose(ours.opt.gravity, ref.opt.gravity, rtol=0, atol=1e-12)
+    for stat in ("meanmass", "meaninertia"):  # the solver's tolerance scales with meaninertia
+        np.testing.assert_allclose(getattr(ours.stat, stat), getattr(ref.stat, stat), rtol=1e-8)
+    d_ours, d_ref = mujoco.MjData(ours), mujoco.MjData(ref)
+    mujoco.mj_forward(ours, d_ours)
+    mujoco.mj_forward(ref, d_ref)
+    np.testing.assert_allclose(d_ours.subtree_com, d_ref.subtree_com, rtol=0, atol=1e-8)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(100, ours.nu))
+    contacts = 0
+    for a in actions:
+        d_ours.ctrl[:] = d_ref.ctrl[:] = a
+        mujoco.mj_step(ours, d_ours, frame_skip)
+        mujoco.mj_step(ref, d_ref, frame_skip)
+        contacts += d_ours.ncon
+    assert contacts > 5  # the steps exercise contacts, where stale constants would show
+    np.testing.assert_allclose(d_ours.qpos, d_ref.qpos, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(d_ours.qvel, d_ref.qvel, rtol=0, atol=1e-8)
+
+
+def test_mass_edit_without_recomputed_constants_would_be_caught() -> None:
+    """The check above is sensitive to exactly the fault it guards against: edited masses whose
+    derived constants stay nominal differ from the compiled model by far more than 1e-8."""
+    env = gym.make("Hopper-v5", disable_env_checker=True)
+    stale = env.unwrapped.model  # type: ignore[attr-defined]
+    stale.body_mass[:] *= 1.5
+    stale.body_inertia[:] *= 1.5
+    env.close()
+    ref = _compiled_with("Hopper-v5", 1.5, 1.0, (0, 0, -9.81))
+    assert np.abs(stale.body_subtreemass - ref.body_subtreemass).max() > 1.0

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 
 from gppo.errors import UsageError
@@ -221,7 +222,9 @@ def apply_perturbation(env: gym.Env[Any, Any], env_id: str, perturbation: Pertur
     """Edit a freshly made env's simulator in place so that it has the perturbed dynamics.
 
     MuJoCo tasks: gravity goes to ``model.opt.gravity`` (effective at once, no recompile),
-    mass to ``body_mass`` and ``body_inertia``, friction to ``geom_friction``. Envs in
+    mass to ``body_mass`` and ``body_inertia``, friction to ``geom_friction``; then
+    ``mujoco.mj_setConst`` recomputes the constants the compiler derives from them, so the
+    model equals one compiled with the edited values. Envs in
     :data:`GRAVITY_KWARG_ENVS` got their gravity through :func:`constructor_kwargs` already.
 
     Raises:
@@ -247,3 +250,26 @@ def apply_perturbation(env: gym.Env[Any, Any], env_id: str, perturbation: Pertur
             model.body_inertia[:] = model.body_inertia * item.scale
         else:
             model.geom_friction[:] = model.geom_friction * item.scale
+    _recompute_constants(model, env.unwrapped.data)  # type: ignore[attr-defined]  # gym.Env
+
+
+def _recompute_constants(model: Any, data: Any) -> None:
+    """Recompute what MuJoCo's compiler derives from masses and inertias, after an edit.
+
+    ``mj_setConst`` redoes the qpos0-dependent constants (``body_subtreemass``, the
+    ``invweight0`` constants that set contact softness, ...) but not the model statistics:
+    ``stat.meaninertia`` (which scales the constraint solver's tolerance) and
+    ``stat.meanmass`` are recomputed here as the compiler defines them (the mean diagonal of the
+    joint-space inertia at qpos0; the mean body mass, world excluded). Without this the model is
+    a mix of edited and nominal physics. ``data`` is used as scratch at qpos0; the env is reset
+    before it is used.
+    """
+    mujoco.mj_setConst(model, data)
+    data.qpos[:] = model.qpos0
+    mujoco.mj_fwdPosition(model, data)
+    if model.nv > 0:
+        full = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, full)
+        model.stat.meaninertia = float(np.mean(np.diag(full)))
+    if model.nbody > 1:
+        model.stat.meanmass = float(np.mean(model.body_mass[1:]))
