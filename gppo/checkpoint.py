@@ -72,17 +72,44 @@ def save_checkpoint(
         "env_steps": result.env_steps,
         "episodes": result.episodes,
     }
+    return _write_atomically(path, payload)
+
+
+def _write_atomically(path: str | Path, payload: dict[str, Any]) -> Path:
+    """``torch.save`` to a temporary file beside ``path``, flushed to disk, then renamed over
+    ``path``: a kill at any moment leaves either the old file or the new one, never a torn one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save_training_state(path: str | Path, state: dict[str, Any]) -> Path:
+    """Write a resumable training state (``gppo.algorithms.training_state``) atomically.
+
+    Temporary files that a process killed mid-write left beside ``path`` are removed first (one
+    run writes one state file, so nothing else can be writing them).
+    """
+    path = Path(path)
+    for stale in path.parent.glob(f".{path.name}.*"):
+        stale.unlink(missing_ok=True)
+    return _write_atomically(path, state)
+
+
+def load_training_state(path: str | Path) -> dict[str, Any]:
+    """Read a training state written by :func:`save_training_state` (``weights_only``: data,
+    never code; the MuJoCo data inside is read by a loader that accepts nothing else)."""
+    state: dict[str, Any] = torch.load(Path(path), map_location="cpu", weights_only=True)
+    return state
 
 
 @dataclass

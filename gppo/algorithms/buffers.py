@@ -89,6 +89,30 @@ class ReplayBuffer:
             self._next = (i + 1) % self.capacity
             self.size = min(self.size + 1, self.capacity)
 
+    def state_dict(self) -> dict[str, object]:
+        """The stored transitions (only the filled rows) and the ring position."""
+        n = self.size
+        return {
+            "capacity": self.capacity,
+            "size": n,
+            "next": self._next,
+            "obs": self.obs[:n].copy(),
+            "next_obs": self.next_obs[:n].copy(),
+            "actions": self.actions[:n].copy(),
+            "rewards": self.rewards[:n].copy(),
+            "terminated": self.terminated[:n].copy(),
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        if int(state["capacity"]) != self.capacity:  # type: ignore[call-overload]
+            raise ValueError(
+                f"replay buffer state has capacity {state['capacity']}, this one {self.capacity}"
+            )
+        n = self.size = int(state["size"])  # type: ignore[call-overload]
+        self._next = int(state["next"])  # type: ignore[call-overload]
+        for name in ("obs", "next_obs", "actions", "rewards", "terminated"):
+            getattr(self, name)[:n] = state[name]
+
     def sample_indices(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
         return rng.integers(0, self.size, size=batch_size)
 

@@ -25,6 +25,7 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
+from gppo.algorithms.training_state import Checkpointing, EnvRun, RunParts, start_checkpointer
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
@@ -132,6 +133,20 @@ def update_step(
     return q_loss, pi_loss
 
 
+@dataclass
+class _Schedule:
+    """DDPG's loop counters between reports (saved with the training state)."""
+
+    updates_due: int
+    next_report: int
+
+    def state_dict(self) -> dict[str, int]:
+        return {"updates_due": self.updates_due, "next_report": self.next_report}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.updates_due, self.next_report = int(state["updates_due"]), int(state["next_report"])
+
+
 def train(
     config: DDPGConfig,
     env: EnvSpec,
@@ -139,9 +154,11 @@ def train(
     budget: Budget,
     callback: ProgressCallback | None = None,
     device: torch.device | str = "cpu",
+    checkpointing: Checkpointing | None = None,
 ) -> TrainResult:
     """Train DDPG on ``env`` until ``budget`` is spent; ``callback`` gets a report every
-    ``config.report_every`` env steps."""
+    ``config.report_every`` env steps, after which ``checkpointing`` saves the resumable
+    training state when due (``gppo.algorithms.training_state``)."""
     device = torch.device(device)
     torch.manual_seed(seed)
     envs = make_vector_env(env)
@@ -173,17 +190,17 @@ def train(
     buffer = ReplayBuffer(capacity, obs_dim, act_dim)
     rng = np.random.default_rng(seed)
     generator = torch.Generator(device).manual_seed(seed)
-    tracker = EpisodeTracker(n)
-    obs, _ = envs.reset(seed=seed)
-    env_steps, updates_due, next_report = 0, 0, config.report_every
+    run = EnvRun(envs, envs.reset(seed=seed)[0], 0, normalizer, EpisodeTracker(n))
+    schedule = _Schedule(0, config.report_every)
     losses: list[tuple[Tensor, Tensor]] = []
-    returns: list[float] = []
-    lengths: list[int] = []
-    started = time.perf_counter()
+    parts = RunParts(modules, optimizers, generator, rng, {"buffer": buffer, "schedule": schedule})
     try:
-        while not budget.done(env_steps, tracker.count):
+        checkpointer = start_checkpointer(("ddpg", config, env, seed), parts, run, checkpointing)
+        started, started_steps = time.perf_counter(), run.env_steps
+        while not budget.done(run.env_steps, run.tracker.count):
+            obs = run.obs
             normalizer.update(obs)
-            if env_steps < config.start_steps:
+            if run.env_steps < config.start_steps:
                 actions = rng.uniform(-1.0, 1.0, size=(n, act_dim)).astype(np.float32)
             else:
                 with torch.no_grad():
@@ -194,27 +211,29 @@ def train(
             done = terminated | truncated
             # Store the true next state; only termination cuts the bootstrap (not truncation).
             buffer.add(obs, actions, rewards, final_observations(next_obs, done, info), terminated)
-            obs = next_obs
-            env_steps += n
-            tracker.step(rewards, done, env_steps)
-            if env_steps >= config.update_after:
-                updates_due += n
-            if updates_due >= config.update_every:
-                for _ in range(updates_due):
+            run.obs = next_obs
+            run.env_steps += n
+            run.tracker.step(rewards, done, run.env_steps)
+            if run.env_steps >= config.update_after:
+                schedule.updates_due += n
+            if schedule.updates_due >= config.update_every:
+                for _ in range(schedule.updates_due):
                     batch = buffer.gather(buffer.sample_indices(config.batch_size, rng), device)
                     batch = batch._replace(
                         obs=_norm(normalizer, batch.obs), next_obs=_norm(normalizer, batch.next_obs)
                     )
                     losses.append(update_step(batch, modules, optimizers, config))
                     polyak_update(target_params, source_params, config.polyak)
-                updates_due = 0
-            if env_steps >= next_report or budget.done(env_steps, tracker.count):
-                next_report = env_steps + config.report_every
-                ep_returns, ep_lengths, ep_steps = tracker.drain()
-                returns.extend(ep_returns)
-                lengths.extend(ep_lengths)
+                schedule.updates_due = 0
+            finished = budget.done(run.env_steps, run.tracker.count)
+            if run.env_steps >= schedule.next_report or finished:
+                schedule.next_report = run.env_steps + config.report_every
+                ep_returns, ep_lengths, ep_steps = run.tracker.drain()
+                run.returns.extend(ep_returns)
+                run.lengths.extend(ep_lengths)
+                elapsed = max(time.perf_counter() - started, 1e-9)
                 metrics = {
-                    "sps": env_steps / max(time.perf_counter() - started, 1e-9),
+                    "sps": (run.env_steps - started_steps) / elapsed,
                     "buffer_size": float(len(buffer)),
                 }
                 if losses:
@@ -224,8 +243,8 @@ def train(
                 if callback is not None:
                     callback(
                         Progress(
-                            env_steps,
-                            tracker.count,
+                            run.env_steps,
+                            run.tracker.count,
                             ep_returns,
                             ep_lengths,
                             ep_steps,
@@ -233,16 +252,18 @@ def train(
                             agent,
                         )
                     )
+                if not finished:  # between reports nothing is pending but the counters
+                    checkpointer.maybe_save(run.env_steps)
     finally:
         envs.close()
     return TrainResult(
         agent=agent,
         modules=modules,
         optimizers=optimizers,
-        env_steps=env_steps,
-        episodes=tracker.count,
-        episode_returns=returns,
-        episode_lengths=lengths,
+        env_steps=run.env_steps,
+        episodes=run.tracker.count,
+        episode_returns=run.returns,
+        episode_lengths=run.lengths,
     )
 
 

@@ -41,6 +41,7 @@ from gppo.algorithms.ppo import ValueScale, flatten_rollout
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
 from gppo.envs.make import EnvSpec
 from gppo.models.dspp import CovarianceKind, NumericalError
 from gppo.models.flat import clip_grad_norm, flatten_tensors
@@ -330,8 +331,13 @@ def train(
     budget: Budget,
     callback: ProgressCallback | None = None,
     device: torch.device | str = "cpu",
+    checkpointing: Checkpointing | None = None,
 ) -> TrainResult:
-    """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
+    """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
+
+    ``checkpointing`` saves the resumable training state on its schedule and/or resumes from
+    one (``gppo.algorithms.training_state``).
+    """
     device = torch.device(device)
     torch.manual_seed(seed)
     loop = EnvLoop.open(env, seed, config.normalize_obs, device)
@@ -406,10 +412,11 @@ def train(
         return metrics
 
     agent = Agent(acting, loop.normalizer, loop.scaler, device)
+    parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
     try:
-        returns, lengths = run_iterations(
-            loop, budget, config.rollout_steps, iteration, callback, agent
-        )
+        checkpointer = start_checkpointer(("gppo", config, env, seed), parts, loop, checkpointing)
+        acting.invalidate()  # parameters may have been restored
+        run_iterations(loop, budget, config.rollout_steps, iteration, callback, agent, checkpointer)
     finally:
         loop.envs.close()
     return TrainResult(
@@ -418,7 +425,7 @@ def train(
         optimizers=optimizers,
         env_steps=loop.env_steps,
         episodes=loop.tracker.count,
-        episode_returns=returns,
-        episode_lengths=lengths,
+        episode_returns=loop.returns,
+        episode_lengths=loop.lengths,
         extra_state={"value_scale": value_scale.stats.state_dict()},
     )

@@ -33,6 +33,7 @@ from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.returns import gae
 from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
 from gppo.envs.make import EnvSpec
 from gppo.envs.normalization import RunningMeanStd
 from gppo.models.backprop import mlp_forward
@@ -132,6 +133,9 @@ class ValueScale:
         if self.enabled:
             self.stats.update(returns.reshape(-1))
             self._mean, self._std = float(self.stats.mean), float(self.stats.std)
+
+    def state_dict(self) -> dict[str, object]:
+        return self.stats.state_dict()
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         self.stats.load_state_dict(state)
@@ -268,8 +272,13 @@ def train(
     budget: Budget,
     callback: ProgressCallback | None = None,
     device: torch.device | str = "cpu",
+    checkpointing: Checkpointing | None = None,
 ) -> TrainResult:
-    """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update."""
+    """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
+
+    ``checkpointing`` saves the resumable training state on its schedule and/or resumes from
+    one (``gppo.algorithms.training_state``).
+    """
     device = torch.device(device)
     torch.manual_seed(seed)
     loop = EnvLoop.open(env, seed, config.normalize_obs, device)
@@ -325,10 +334,10 @@ def train(
         return metrics
 
     agent = Agent(policy, loop.normalizer, loop.scaler, device)
+    parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
     try:
-        returns, lengths = run_iterations(
-            loop, budget, config.rollout_steps, iteration, callback, agent
-        )
+        checkpointer = start_checkpointer(("ppo", config, env, seed), parts, loop, checkpointing)
+        run_iterations(loop, budget, config.rollout_steps, iteration, callback, agent, checkpointer)
     finally:
         loop.envs.close()
     return TrainResult(
@@ -337,7 +346,7 @@ def train(
         optimizers=optimizers,
         env_steps=loop.env_steps,
         episodes=loop.tracker.count,
-        episode_returns=returns,
-        episode_lengths=lengths,
+        episode_returns=loop.returns,
+        episode_lengths=loop.lengths,
         extra_state={"value_scale": value_scale.stats.state_dict()},
     )

@@ -23,6 +23,7 @@ from gppo.algorithms import ddpg, gppo, ppo
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
+from gppo.algorithms.training_state import Checkpointing
 from gppo.envs.make import EnvSpec
 from gppo.errors import UsageError
 
@@ -37,7 +38,8 @@ class AlgorithmEntry:
     Attributes:
         name: registry key (``ppo``).
         config_cls: its frozen config dataclass.
-        train: ``train(config, env, seed, budget, callback, device) -> TrainResult``.
+        train: ``train(config, env, seed, budget, callback, device, checkpointing)
+            -> TrainResult``.
         build_modules: ``build_modules(config, obs_dim, act_dim) -> {name: module}``.
         make_policy: the acting network from the modules (PPO's ``policy``, DDPG's ``actor``,
             GPPO's model wrapped with its rollout cache).
@@ -148,6 +150,7 @@ def train(
     callback: ProgressCallback | None = None,
     device: str = "cpu",
     threads: int | None = 1,
+    checkpointing: Checkpointing | None = None,
 ) -> tuple[Any, TrainResult]:
     """Train a registered algorithm: the common entry point of the engine.
 
@@ -162,6 +165,8 @@ def train(
         threads: torch intra-op threads; one per training process is fastest for these small
             networks (two made a small-MLP PPO ~4.5x slower here, DESIGN.md). ``None`` leaves
             torch's setting alone.
+        checkpointing: save the resumable training state on a schedule and/or resume from
+            one (:class:`~gppo.algorithms.training_state.Checkpointing`).
 
     Returns:
         ``(config, result)``: the resolved config and the training result.
@@ -175,4 +180,4 @@ def train(
     # Kernel values far from the inducing points underflow into float32 denormals, whose
     # arithmetic is ~100x slower on x86; they carry no information at these scales.
     torch.set_flush_denormal(True)
-    return config, entry.train(config, env, seed, budget, callback, device)
+    return config, entry.train(config, env, seed, budget, callback, device, checkpointing)

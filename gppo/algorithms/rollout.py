@@ -16,6 +16,7 @@ from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
 from gppo.algorithms.progress import Progress, ProgressCallback
+from gppo.algorithms.training_state import Checkpointer, EnvRun
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
@@ -27,11 +28,12 @@ PolicyStep = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
 ValueFn = Callable[[Tensor], Tensor]
 
 
-class EnvLoop:
+class EnvLoop(EnvRun):
     """A vector env being stepped for training, with the state that persists across rollouts.
 
     Holds the current raw observations, the observation normaliser (updated as observations
-    arrive, as VecNormalize does), the episode tracker and the env-step counter.
+    arrive, as VecNormalize does), the episode tracker, the env-step counter and the finished
+    episodes (:class:`~gppo.algorithms.training_state.EnvRun`, whose state it saves).
     """
 
     def __init__(
@@ -42,16 +44,19 @@ class EnvLoop:
         seed: int,
         device: torch.device,
     ) -> None:
-        self.envs = envs
-        self.normalizer = normalizer
+        obs, _ = envs.reset(seed=seed)
+        super().__init__(envs, obs, 0, normalizer, EpisodeTracker(envs.num_envs))
         self.scaler = scaler
         self.device = device
         self.num_envs = envs.num_envs
         self.obs_dim, self.act_dim = space_dims(envs)
-        self.tracker = EpisodeTracker(self.num_envs)
-        self.env_steps = 0
-        self.obs, _ = envs.reset(seed=seed)
         self.started = time.perf_counter()
+        self.started_steps = 0
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        # Throughput counts this process's steps only.
+        self.started, self.started_steps = time.perf_counter(), self.env_steps
 
     @classmethod
     def open(cls, env: EnvSpec, seed: int, normalize_obs: bool, device: torch.device) -> EnvLoop:
@@ -108,8 +113,9 @@ class EnvLoop:
 
     @property
     def sps(self) -> float:
-        """Env steps per second since the loop started (wall clock)."""
-        return self.env_steps / max(time.perf_counter() - self.started, 1e-9)
+        """Env steps per second since the loop started or resumed (wall clock)."""
+        steps = self.env_steps - self.started_steps
+        return steps / max(time.perf_counter() - self.started, 1e-9)
 
 
 #: One iteration of an on-policy algorithm: collect ``steps`` rows per env, update, and return
@@ -124,17 +130,15 @@ def run_iterations(
     iteration: Iteration,
     callback: ProgressCallback | None,
     agent: Agent,
-) -> tuple[list[float], list[int]]:
+    checkpointer: Checkpointer | None = None,
+) -> None:
     """Drive rollout-and-update iterations until ``budget`` is spent (PPO and GPPO).
 
     The last rollout is shortened so that a step budget is met exactly; an episode budget is
-    checked after each iteration. After every iteration ``callback`` gets a :class:`Progress`.
-
-    Returns:
-        Every completed training episode's return and length, in order.
+    checked after each iteration. After every iteration ``callback`` gets a :class:`Progress`,
+    then ``checkpointer`` saves the training state if one is due. Finished episodes accumulate
+    in ``loop.returns`` and ``loop.lengths``.
     """
-    returns: list[float] = []
-    lengths: list[int] = []
     while not budget.done(loop.env_steps, loop.tracker.count):
         steps = rollout_steps
         left = budget.steps_left(loop.env_steps)
@@ -143,8 +147,8 @@ def run_iterations(
         metrics = iteration(steps)
         metrics["sps"] = loop.sps
         ep_returns, ep_lengths, ep_steps = loop.tracker.drain()
-        returns.extend(ep_returns)
-        lengths.extend(ep_lengths)
+        loop.returns.extend(ep_returns)
+        loop.lengths.extend(ep_lengths)
         if callback is not None:
             callback(
                 Progress(
@@ -157,4 +161,5 @@ def run_iterations(
                     agent,
                 )
             )
-    return returns, lengths
+        if checkpointer is not None and not budget.done(loop.env_steps, loop.tracker.count):
+            checkpointer.maybe_save(loop.env_steps)

@@ -40,3 +40,22 @@ class EpisodeTracker:
         )
         self.finished_returns, self.finished_lengths, self.finished_steps = [], [], []
         return out
+
+    def state_dict(self) -> dict[str, object]:
+        """Running returns and lengths per sub-env, the count, and undrained episodes."""
+        return {
+            "returns": self._returns.copy(),
+            "lengths": self._lengths.copy(),
+            "finished_returns": list(self.finished_returns),
+            "finished_lengths": list(self.finished_lengths),
+            "finished_steps": list(self.finished_steps),
+            "count": self.count,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self._returns = np.array(state["returns"], dtype=np.float64)
+        self._lengths = np.array(state["lengths"], dtype=np.int64)
+        self.finished_returns = list(state["finished_returns"])  # type: ignore[call-overload]
+        self.finished_lengths = list(state["finished_lengths"])  # type: ignore[call-overload]
+        self.finished_steps = list(state["finished_steps"])  # type: ignore[call-overload]
+        self.count = int(state["count"])  # type: ignore[call-overload]
