@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -21,12 +22,17 @@ class EvalResult:
         lengths: ``(episodes,)`` int64 episode lengths.
         env: the env (and perturbation) evaluated on.
         deterministic: whether actions were the policy's mean / ``mu(s)``.
+        distances: ``(episodes,)`` float64 forward distance travelled: the task's reported
+            ``x_position`` at the episode's end minus at its start (locomotion tasks: a policy
+            that stands still scores the alive bonus with a distance near 0); NaN for tasks
+            that report no ``x_position``.
     """
 
     returns: np.ndarray
     lengths: np.ndarray
     env: EnvSpec
     deterministic: bool
+    distances: np.ndarray
 
     @property
     def mean(self) -> float:
@@ -71,21 +77,31 @@ def evaluate(
     generator = torch.Generator(agent.device).manual_seed(seed)
     returns: list[list[float]] = [[] for _ in range(n)]
     lengths: list[list[int]] = [[] for _ in range(n)]
+    distances: list[list[float]] = [[] for _ in range(n)]
     running_return = np.zeros(n)
     running_length = np.zeros(n, dtype=np.int64)
     try:
-        obs, _ = envs.reset(seed=seed)
+        obs, info = envs.reset(seed=seed)
+        start_x = _x_positions(info, n)
         while any(len(r) < t for r, t in zip(returns, targets, strict=True)):
             actions = agent.act(obs, deterministic=deterministic, generator=generator)
-            obs, rewards, terminated, truncated, _ = envs.step(actions)
+            obs, rewards, terminated, truncated, info = envs.step(actions)
             running_return += rewards
             running_length += 1
-            for i in np.flatnonzero(terminated | truncated):
+            done = terminated | truncated
+            if not done.any():
+                continue
+            # SAME_STEP autoreset: the finished episodes' last infos are in final_info, and
+            # the top-level info of a done env is its new episode's reset info.
+            end_x = _x_positions(info.get("final_info", {}), n)
+            for i in np.flatnonzero(done):
                 if len(returns[i]) < targets[i]:
                     returns[i].append(float(running_return[i]))
                     lengths[i].append(int(running_length[i]))
+                    distances[i].append(float(end_x[i] - start_x[i]))
                 running_return[i] = 0.0
                 running_length[i] = 0
+            start_x = np.where(done, _x_positions(info, n), start_x)
     finally:
         envs.close()
     return EvalResult(
@@ -93,4 +109,13 @@ def evaluate(
         lengths=np.array([x for ln in lengths for x in ln], dtype=np.int64),
         env=env,
         deterministic=deterministic,
+        distances=np.array([x for d in distances for x in d], dtype=np.float64),
     )
+
+
+def _x_positions(info: dict[str, Any], n: int) -> np.ndarray:
+    """``(n,)`` the sub-envs' reported ``x_position`` (NaN where a task reports none)."""
+    x = info.get("x_position")
+    if x is None:
+        return np.full(n, np.nan)
+    return np.where(info["_x_position"], np.asarray(x, dtype=np.float64), np.nan)

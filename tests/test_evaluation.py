@@ -137,3 +137,51 @@ def test_no_episodes_is_usage_error(pendulum_agent: Agent, episodes: int) -> Non
     """At least one episode is needed."""
     with pytest.raises(UsageError, match="episode"):
         evaluate(pendulum_agent, EnvSpec("Pendulum-v1"), episodes)
+
+
+def _walker_distances_by_hand(agent: Agent, episodes: int, seed: int) -> list[float]:
+    """Walker2d-v5 stepped by hand: the torso's x coordinate (qpos[0], which the task reports
+    as ``x_position``) at each episode's end minus at its start."""
+    env = make_env("Walker2d-v5")
+    generator = torch.Generator().manual_seed(seed)
+    out = []
+    try:
+        obs, _ = env.reset(seed=seed)
+        for _ in range(episodes):
+            start = float(env.unwrapped.data.qpos[0])  # type: ignore[attr-defined]
+            done = False
+            while not done:
+                action = agent.act(obs[None], deterministic=True, generator=generator)[0]
+                obs, _, terminated, truncated, _ = env.step(action)
+                done = terminated or truncated
+            out.append(float(env.unwrapped.data.qpos[0]) - start)  # type: ignore[attr-defined]
+            obs, _ = env.reset()
+    finally:
+        env.close()
+    return out
+
+
+def test_forward_distance_is_the_x_position_change_of_each_episode() -> None:
+    agent = _agent("Walker2d-v5", seed=1)
+    result = evaluate(agent, EnvSpec("Walker2d-v5"), 3, seed=2)
+    by_hand = _walker_distances_by_hand(agent, 3, 2)
+    assert result.distances.shape == (3,)
+    np.testing.assert_allclose(result.distances, by_hand, rtol=0, atol=1e-12)
+    assert np.all(result.distances != 0)  # the episodes did move (the test is not vacuous)
+
+
+def test_forward_distance_over_parallel_envs_keeps_episode_order(hopper_agent: Agent) -> None:
+    """Sub-env order, as returns: with several envs each episode keeps its own start (the first
+    sub-env's first episode matches a one-env evaluation up to the float noise of acting on a
+    batch of 3 instead of 1)."""
+    result = evaluate(hopper_agent, EnvSpec("Hopper-v5", num_envs=3), 7, seed=5)
+    assert result.distances.shape == (7,)
+    assert np.isfinite(result.distances).all()
+    single = [evaluate(hopper_agent, EnvSpec("Hopper-v5"), 1, seed=5).distances[0]]
+    assert result.distances[0] == pytest.approx(single[0], abs=1e-6)
+
+
+def test_tasks_without_x_position_have_nan_distances(pendulum_agent: Agent) -> None:
+    result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=2), 3, seed=0)
+    assert np.isnan(result.distances).all()
+    assert result.distances.shape == (3,)
