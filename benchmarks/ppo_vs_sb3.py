@@ -20,6 +20,8 @@ a time. Learning curves are deterministic per seed for ours; SB3's are too on on
     python benchmarks/ppo_vs_sb3.py --impl sb3 --seeds 0 1 2          # ~20-25 min per seed here
     python benchmarks/ppo_vs_sb3.py --impl ours --seeds 0 1 2 --workers 2
     python benchmarks/ppo_vs_sb3.py --impl ours --label kl-minibatch --set kl_stop=minibatch
+    python benchmarks/ppo_vs_sb3.py --impl ours --label sb3-settings --set num_envs=1 \
+        --set rollout_steps=2048 --set gae_lambda=0.95 --set value_lr=3e-4 --set target_kl=null
     python benchmarks/ppo_vs_sb3.py --summary
 """
 
@@ -71,12 +73,14 @@ def run_sb3(env_id: str, seed: int, steps: int) -> dict[str, Any]:
 
 
 def run_ours(env_id: str, seed: int, steps: int, overrides: dict[str, Any]) -> dict[str, Any]:
-    """Our PPO with its defaults plus ``overrides``; returns the recorded figures."""
+    """Our PPO with its defaults plus ``overrides`` (``num_envs`` among them: parallel envs,
+    default 8); returns the recorded figures."""
     from gppo.algorithms import Budget, train
     from gppo.envs import EnvSpec
     from gppo.evaluation import evaluate
 
-    env = EnvSpec(env_id, num_envs=8)
+    overrides = dict(overrides)
+    env = EnvSpec(env_id, num_envs=int(overrides.pop("num_envs", 8)))
     _, result = train("ppo", env, seed, Budget(steps), overrides)
     ev = evaluate(result.agent, EnvSpec(env_id, num_envs=1), EVAL_EPISODES, seed=EVAL_SEED + seed)
     return {"returns": [float(r) for r in result.episode_returns], "eval": list(ev.returns)}
