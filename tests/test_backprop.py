@@ -142,9 +142,10 @@ def test_ddpg_update_step_matches_autograd() -> None:
     config = DDPGConfig(hidden=(16, 16))
     ours = {k: m.to(F64) for k, m in build_modules(config, 5, 2).items()}
     ref = copy.deepcopy(ours)
+    # Fused, as training uses it; the reference is the plain per-tensor Adam.
     opt = {
-        "actor": torch.optim.Adam([flatten_parameters(ours["actor"])], lr=1e-3),
-        "critic": torch.optim.Adam([flatten_parameters(ours["critic"])], lr=1e-3),
+        "actor": torch.optim.Adam([flatten_parameters(ours["actor"])], lr=1e-3, fused=True),
+        "critic": torch.optim.Adam([flatten_parameters(ours["critic"])], lr=1e-3, fused=True),
     }
     ref_opt = {
         "actor": torch.optim.Adam(ref["actor"].parameters(), lr=1e-3),

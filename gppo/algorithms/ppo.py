@@ -265,6 +265,23 @@ def update(
     return metrics
 
 
+def sample_gaussian(
+    mean: Tensor, std: Tensor, log_prob_shift: Tensor, generator: torch.Generator
+) -> tuple[Tensor, Tensor]:
+    """Actions ``mean + std * noise`` and their log-densities, read off the noise itself.
+
+    Args:
+        mean: ``(N, A)``; std: ``(A,)``; log_prob_shift: ``sum(log_std) + A/2 log(2 pi)``.
+
+    Returns:
+        ``(N, A)`` actions and ``(N,)`` log-probabilities: with ``z = (a - mu) / std = noise``,
+        ``log p = -|noise|^2 / 2 - log_prob_shift``, which saves recomputing ``z``.
+    """
+    noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    actions = torch.addcmul(mean, noise, std)
+    return actions, noise.square().sum(-1).mul_(-0.5).sub_(log_prob_shift)
+
+
 def train(
     config: PPOConfig,
     env: EnvSpec,
@@ -314,12 +331,11 @@ def train(
         return value_scale.to_returns(mlp_forward(value.net, obs)[0].squeeze(-1))
 
     def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        # The hot path of a rollout: no autograd, and the log-prob read off the noise itself
-        # (z = (a - mu) / std = noise), which saves recomputing it from the action.
+        # The hot path of a rollout: no autograd.
         mean = mlp_forward(policy.mean_net, obs)[0]
-        noise = torch.randn(mean.shape, generator=generator, device=device)
-        actions = torch.addcmul(mean, noise, frozen["std"])
-        log_probs = noise.square().sum(-1).mul_(-0.5).sub_(frozen["log_prob_shift"])
+        actions, log_probs = sample_gaussian(
+            mean, frozen["std"], frozen["log_prob_shift"], generator
+        )
         return actions, log_probs, value_fn(obs)
 
     def iteration(steps: int) -> dict[str, float]:
