@@ -1,12 +1,11 @@
 """Learning quality on the quick tasks: PPO and GPPO on InvertedPendulum-v5, DDPG on Pendulum-v1.
 
 PPO and DDPG train with their default hyperparameters. GPPO's defaults are the authors'
-Walker2d settings; on InvertedPendulum (one action dimension) it uses the settings that
-DESIGN.md found to work there: a value DSPP of hidden width 8 (width 1 is a bottleneck), rollouts
-of 256 steps, 5 epochs, lr 3e-3, clip 0.2, gamma 0.99, lambda 0.95. Each runs several seeds; the
-final agent is evaluated deterministically. Printed per seed: the mean of the last 10 training
-episodes and the
-evaluation mean; then whether every seed cleared the documented threshold:
+Walker2d settings; on InvertedPendulum (one action dimension) it uses the settings that were
+found to work there (docs/design.md): a value DSPP of hidden width 8 (width 1 is a bottleneck),
+rollouts of 256 steps, 5 epochs, lr 3e-3, clip 0.2, gamma 0.99, lambda 0.95. Each runs several
+seeds; the final agent is evaluated deterministically. Printed per seed: the mean of the last 10
+training episodes and the evaluation mean; then whether every seed cleared the documented threshold:
 
 - InvertedPendulum-v5: 1000 is the maximum return (the pole never falls); threshold 900.
 - Pendulum-v1: about -200 counts as solved (rl-zoo3 reports about -150 for DDPG at 20k steps);

@@ -19,9 +19,8 @@ from rich.console import Console
 from gppo.algorithms import ALGORITHMS, Budget, Progress, get_algorithm, train
 from gppo.checkpoint import save_checkpoint
 from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
-from gppo.errors import UsageError
+from gppo.errors import NumericalError, UsageError
 from gppo.evaluation import evaluate
-from gppo.models.dspp import NumericalError
 
 # No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
 out = Console(

@@ -1,4 +1,4 @@
-"""The one exception type that means "the user asked for something invalid"."""
+"""The project's exception types: bad input from a user, and a numerical failure in training."""
 
 
 class UsageError(ValueError):
@@ -7,3 +7,8 @@ class UsageError(ValueError):
     The message is one line that names what is wrong and, where it helps, what would be valid.
     The CLI prints it without a traceback and exits with code 2.
     """
+
+
+class NumericalError(RuntimeError):
+    """Training broke numerically: a covariance stayed non-positive-definite after the jitter
+    retries, or a loss or parameter went NaN. The CLI reports it and exits with code 1."""

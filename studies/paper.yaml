@@ -16,7 +16,7 @@
 #                GPPO 248.43 [244.1, 252.6], eval 287.4 +/- 20.9
 #
 # Sizing: 10k Walker2d episodes are a few million env steps. GPPO here runs ~750 env steps/s on
-# Walker2d-v5 with one thread (DESIGN.md), so each GPPO run takes on the order of a day on a CPU;
+# Walker2d-v5 with one thread (docs/design.md), so each GPPO run takes on the order of a day on a CPU;
 # PPO is ~3x faster, DDPG (one update per step) slower. Run it on a cluster with `kind: ray`, or
 # locally with one worker per core.
 

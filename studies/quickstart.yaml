@@ -43,7 +43,7 @@
 #   DDPG ~116 s training (~430 steps/s: one gradient step per env step) + ~11 s evaluation
 # About 9 CPU-minutes for the 9 runs; with 2 workers the DDPG runs set the pace and the study
 # ends after about 5-6 minutes, inside the 10-minute target with room for start-up and tracking.
-# Why not 30k steps: there GPPO was still near 170 (it first reaches ~900 at ~40k, DESIGN.md).
+# Why not 30k steps: there GPPO was still near 170 (it first reaches ~900 at ~40k, docs/design.md).
 
 name: quickstart
 
@@ -51,7 +51,7 @@ seeds: 3
 
 algorithms:
   - name: gppo
-    # Suited to a 1-D action task (DESIGN.md): a critic hidden width of 8 rather than act_dim = 1
+    # Suited to a 1-D action task (docs/design.md): a critic hidden width of 8 rather than act_dim = 1
     # (a single GP bottleneck), the default 128 inducing points (64 left two of three seeds
     # short of balancing at 50k steps in a measured run), and the usual PPO rollout/step sizes in place
     # of the authors' Walker2d settings.

@@ -1,6 +1,6 @@
 """The layering of the package, checked on its source with ``ast``.
 
-Data flows one way (DESIGN.md): the engine (envs, models, algorithms, agent, evaluation,
+Data flows one way (docs/design.md): the engine (envs, models, algorithms, agent, evaluation,
 checkpoint) knows nothing of studies, analysis, MLflow, Optuna, Ray or the CLI; and only
 ``cli.py`` prints, everything else logs.
 """
@@ -72,7 +72,7 @@ def _engine_files() -> list[Path]:
 ENGINE = _engine_files()
 NOT_CLI = sorted(p for p in PACKAGE.rglob("*.py") if p != PACKAGE / "cli.py")
 ANALYSIS = sorted((PACKAGE / "analysis").rglob("*.py"))
-#: Analysis reads only the tidy frames that gppo.study.results fills (DESIGN.md): never MLflow,
+#: Analysis reads only the tidy frames that gppo.study.results fills (docs/design.md): never MLflow,
 #: the study runner, the CLI or the engine's training code.
 ANALYSIS_FORBIDDEN = (
     *FORBIDDEN,

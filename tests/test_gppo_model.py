@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
-from gppo.models.dspp import KernelMarginals, NumericalError, SigmaPointLayer
+from gppo.errors import NumericalError
+from gppo.models.dspp import KernelMarginals, SigmaPointLayer
 from gppo.models.gp_actor_critic import GPActorCritic, Mixture
 
 F64 = torch.float64

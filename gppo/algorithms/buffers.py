@@ -8,6 +8,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from gppo.algorithms.returns import gae
+
 
 class Rollout:
     """One on-policy rollout of ``T`` steps from ``N`` envs, preallocated ``(T, N, ...)`` arrays.
@@ -132,3 +134,31 @@ def epoch_minibatches(n: int, batch_size: int, rng: np.random.Generator) -> list
     when ``batch_size`` does not divide ``n``). Draws one permutation from ``rng``."""
     perm = torch.from_numpy(rng.permutation(n))
     return [perm[start : start + batch_size] for start in range(0, n, batch_size)]
+
+
+def flatten_rollout(
+    rollout: Rollout, steps: int, gamma: float, lam: float, device: torch.device
+) -> dict[str, Tensor]:
+    """GAE over the first ``steps`` rows, then every array flattened to ``(steps * N, ...)``."""
+    sl = slice(0, steps)
+    advantages, returns = gae(
+        rollout.rewards[sl],
+        rollout.values[sl],
+        rollout.next_values[sl],
+        rollout.terminated[sl],
+        rollout.done[sl],
+        gamma,
+        lam,
+    )
+
+    def flat(a: np.ndarray) -> Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a.reshape(-1, *a.shape[2:]))).to(device)
+
+    return {
+        "obs": flat(rollout.obs[sl]),
+        "actions": flat(rollout.actions[sl]),
+        "log_probs": flat(rollout.log_probs[sl]),
+        "values": flat(rollout.values[sl]),
+        "advantages": flat(advantages),
+        "returns": flat(returns),
+    }

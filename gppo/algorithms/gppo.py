@@ -34,16 +34,17 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Rollout, epoch_minibatches
+from gppo.algorithms.buffers import Rollout, epoch_minibatches, flatten_rollout
 from gppo.algorithms.early_stopping import KLStop, KLStopRule, approx_kl
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
-from gppo.algorithms.ppo import ValueScale, flatten_rollout
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop, run_iterations
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
+from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
-from gppo.models.dspp import CovarianceKind, NumericalError
+from gppo.errors import NumericalError
+from gppo.models.dspp import CovarianceKind
 from gppo.models.flat import clip_grad_norm, flatten_tensors
 from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
 

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Minibatch, Rollout, epoch_minibatches
+from gppo.algorithms.buffers import Minibatch, Rollout, epoch_minibatches, flatten_rollout
 from gppo.algorithms.early_stopping import KLStop, KLStopRule, approx_kl
 from gppo.algorithms.losses import (
     explained_variance,
@@ -31,11 +31,10 @@ from gppo.algorithms.losses import (
 )
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
-from gppo.algorithms.returns import gae
 from gppo.algorithms.rollout import EnvLoop, run_iterations
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
+from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
-from gppo.envs.normalization import RunningMeanStd
 from gppo.models.backprop import mlp_forward
 from gppo.models.flat import clip_grad_norm, flatten_parameters
 from gppo.models.mlp import Activation, GaussianPolicy, ValueNet, gaussian_entropy
@@ -77,7 +76,7 @@ class PPOConfig:
     normalize_obs: bool = True
     normalize_values: bool = True
     """Learn values of standardised returns (running mean/std, de-normalised for GAE); tasks with
-    large per-step rewards, such as Pendulum-v1, stay near random without it (DESIGN.md)."""
+    large per-step rewards, such as Pendulum-v1, stay near random without it (docs/design.md)."""
     adam_eps: float = 1e-5
 
     def __post_init__(self) -> None:
@@ -100,73 +99,6 @@ def build_modules(config: PPOConfig, obs_dim: int, act_dim: int) -> dict[str, nn
             obs_dim, act_dim, config.hidden, config.activation, config.log_std_init
         ),
         "value": ValueNet(obs_dim, config.hidden, config.activation),
-    }
-
-
-class ValueScale:
-    """Maps between return units and the standardised units a critic learns in.
-
-    With ``enabled=False`` it is the identity.
-    """
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled
-        self.stats = RunningMeanStd(())
-        self._mean, self._std = 0.0, 1.0
-
-    @property
-    def std(self) -> float:
-        """The scale of returns (1 when disabled)."""
-        return self._std
-
-    def to_returns(self, v: Tensor) -> Tensor:
-        if not self.enabled:
-            return v
-        return v * self._std + self._mean
-
-    def to_normalised(self, returns: Tensor) -> Tensor:
-        if not self.enabled:
-            return returns
-        return (returns - self._mean) / self._std
-
-    def update(self, returns: np.ndarray) -> None:
-        if self.enabled:
-            self.stats.update(returns.reshape(-1))
-            self._mean, self._std = float(self.stats.mean), float(self.stats.std)
-
-    def state_dict(self) -> dict[str, object]:
-        return self.stats.state_dict()
-
-    def load_state_dict(self, state: dict[str, object]) -> None:
-        self.stats.load_state_dict(state)
-        self._mean, self._std = float(self.stats.mean), float(self.stats.std)
-
-
-def flatten_rollout(
-    rollout: Rollout, steps: int, gamma: float, lam: float, device: torch.device
-) -> dict[str, Tensor]:
-    """GAE over the first ``steps`` rows, then every array flattened to ``(steps * N, ...)``."""
-    sl = slice(0, steps)
-    advantages, returns = gae(
-        rollout.rewards[sl],
-        rollout.values[sl],
-        rollout.next_values[sl],
-        rollout.terminated[sl],
-        rollout.done[sl],
-        gamma,
-        lam,
-    )
-
-    def flat(a: np.ndarray) -> Tensor:
-        return torch.from_numpy(np.ascontiguousarray(a.reshape(-1, *a.shape[2:]))).to(device)
-
-    return {
-        "obs": flat(rollout.obs[sl]),
-        "actions": flat(rollout.actions[sl]),
-        "log_probs": flat(rollout.log_probs[sl]),
-        "values": flat(rollout.values[sl]),
-        "advantages": flat(advantages),
-        "returns": flat(returns),
     }
 
 

@@ -163,7 +163,7 @@ def train(
         callback: receives :class:`~gppo.algorithms.progress.Progress` reports.
         device: ``cpu`` (default) or a CUDA device where one is present.
         threads: torch intra-op threads; one per training process is fastest for these small
-            networks (two made a small-MLP PPO ~4.5x slower here, DESIGN.md). ``None`` leaves
+            networks (two made a small-MLP PPO ~4.5x slower here, docs/design.md). ``None`` leaves
             torch's setting alone.
         checkpointing: save the resumable training state on a schedule and/or resume from
             one (:class:`~gppo.algorithms.training_state.Checkpointing`).

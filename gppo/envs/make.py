@@ -4,7 +4,7 @@ Vector envs use Gymnasium's ``SAME_STEP`` autoreset: when a sub-env's episode en
 returns the first observation of the next episode and puts the true last observation in
 ``info["final_obs"]``. That keeps every transition of a rollout a real transition (the default
 ``NEXT_STEP`` mode inserts a dummy step after each episode) and gives the truncated state whose
-value GAE must bootstrap from (DESIGN.md: truncation is not termination).
+value GAE must bootstrap from (docs/design.md: truncation is not termination).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ class EnvSpec:
         env_id: a registered Gymnasium id, e.g. ``Walker2d-v5`` or ``Pendulum-v1``.
         perturbation: dynamics changes applied after creation (default: none).
         num_envs: parallel copies in the vector env.
-        vectorization: ``sync`` steps copies in this process (fastest on few cores, DESIGN.md);
+        vectorization: ``sync`` steps copies in this process (fastest on few cores, docs/design.md);
             ``async`` runs each copy in a subprocess.
     """
 

@@ -1,8 +1,8 @@
 """Named, composable dynamics perturbations with a stable string form.
 
 A perturbation is applied to an environment *after* it is created, by editing the simulator's
-parameters in place (MuJoCo v5 tasks take no gravity argument; DESIGN.md). Its string form is what
-names, logs and reports use, so it is canonical: parsing ``str(p)`` gives back ``p``.
+parameters in place (MuJoCo v5 tasks take no gravity argument; docs/design.md). Its string form
+is what names, logs and reports use, so it is canonical: parsing ``str(p)`` gives back ``p``.
 
 Grammar (items joined by ``,``; each kind at most once)::
 

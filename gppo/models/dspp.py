@@ -9,8 +9,8 @@ ones GPyTorch's ``DSPPLayer`` with ``VariationalStrategy`` holds, with the same 
 
 Why not GPyTorch's own forward: it builds the joint ``(M + n) x (M + n)`` kernel for every
 sigma point and output, factorises ``K_zz`` per sigma point and evaluates the first layer ``Q``
-times; a Walker2d-sized minibatch costs seconds on a CPU (DESIGN.md). Only marginals are ever
-needed, so here each layer
+times; a Walker2d-sized minibatch costs about 3x ours on a CPU (docs/design.md). Only marginals
+are ever needed, so here each layer
 
 - factorises its ``K_zz + jitter I`` once per forward (:meth:`SigmaPointLayer.factorise`) and
   shares that across sigma points and inputs,
@@ -38,14 +38,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gppo.errors import NumericalError
+
 log = logging.getLogger(__name__)
 
 MeanKind = Literal["linear", "constant"]
 CovarianceKind = Literal["mean_field", "full"]
-
-
-class NumericalError(RuntimeError):
-    """A covariance stayed non-positive-definite after the jitter retries, or a loss went NaN."""
 
 
 def _inv_softplus(x: float) -> float:
