@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gppo.models.gp_actor_critic import GPActorCritic, GPPolicy, Mixture
-from gppo.models.reference import ReferenceActorCritic
+from gppo.models.reference import ReferenceActorCritic, ReferenceSharedTrunk
 
 F64 = torch.float64
 JITTER = 1e-4
@@ -124,3 +124,54 @@ def test_mixture_sampling_draws_a_component_per_input() -> None:
     assert 0.45 < positive.mean().item() < 0.55
     # Not one component shared by all inputs (the authors' code drew one per step).
     assert 0 < positive.sum().item() < n
+
+
+def test_shared_trunk_components_loss_and_gradients_match_gpytorch() -> None:
+    """The authors' architecture: one trunk layer read by both heads, shared mixture weights."""
+    torch.manual_seed(1)
+    model = GPActorCritic(OBS, ACT, "shared_trunk", (HIDDEN,), (), M, Q, "mean_field", JITTER)
+    model = model.to(F64)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+        for net in (model.trunk, model.policy_head, model.value_head):
+            net.layer(0).inducing_points.normal_(0.0, 1.0)
+    ref = ReferenceSharedTrunk(model)
+    ref.train()
+    n, num_data, beta = 40, 500, 0.5
+    x = torch.randn(n, OBS, dtype=F64)
+    actions, targets = torch.randn(n, ACT, dtype=F64), torch.randn(n, dtype=F64)
+
+    pol, val = model.both(model.factorise(), x)
+    ours_loss = (
+        pol.log_prob(actions).mean()
+        + val.log_prob(targets.unsqueeze(-1)).mean()
+        - beta * model.kl_divergence() / num_data
+    )
+    ours_loss.backward()
+    ref_loss = ref.loss(x, actions, targets, num_data, beta)
+    ref_loss.backward()
+
+    with torch.no_grad():
+        out_pol, out_val = ref(x)
+    torch.testing.assert_close(pol.mean, out_pol.mean)
+    torch.testing.assert_close(pol.var - model.policy_noise.detach(), out_pol.variance)
+    torch.testing.assert_close(val.mean.squeeze(-1), out_val.mean)
+    torch.testing.assert_close(val.var.squeeze(-1) - model.value_noise.detach(), out_val.variance)
+    torch.testing.assert_close(ours_loss, ref_loss, rtol=1e-10, atol=1e-10)
+    for ours_net, ref_layer in (
+        (model.trunk, ref.trunk),
+        (model.policy_head, ref.policy_head),
+        (model.value_head, ref.value_head),
+    ):
+        for name, ref_param in ref_layer.parameter_pairs().items():
+            ours_grad = getattr(ours_net.layer(0), name).grad
+            ref_grad = ref_param.grad.reshape(ours_grad.shape)
+            torch.testing.assert_close(ours_grad, ref_grad, rtol=1e-8, atol=1e-10, msg=name)
+    torch.testing.assert_close(model.raw_weights.grad, ref.raw_quad_weights.grad)
+    torch.testing.assert_close(
+        model.raw_policy_noise.grad, ref.policy_likelihood.raw_task_noises.grad
+    )
+    torch.testing.assert_close(
+        model.raw_value_noise.grad, ref.value_likelihood.noise_covar.raw_noise.grad
+    )

@@ -2,8 +2,9 @@
 
 This is the reference that our marginal-only DSPP (``gppo.models.dspp``) must equal: the
 equivalence test (``tests/test_dspp.py``) and the speed benchmark (``benchmarks/gppo_speed.py``)
-both build it from a :class:`~gppo.models.gp_actor_critic.GPActorCritic` with the ``separate``
-architecture, copy every parameter, and compare. Nothing in training uses it.
+build it from a :class:`~gppo.models.gp_actor_critic.GPActorCritic` (``separate``:
+:class:`ReferenceActorCritic`; ``shared_trunk``: :class:`ReferenceSharedTrunk`), copy every
+parameter, and compare. Nothing in training uses it.
 """
 
 from __future__ import annotations
@@ -140,3 +141,54 @@ class ReferenceActorCritic(nn.Module):
         pol = mll(self.policy_likelihood, self.policy, num_data=num_data, beta=beta)
         val = mll(self.value_likelihood, self.value, num_data=num_data, beta=beta)
         return pol(self.policy(obs), actions) + val(self.value(obs), targets)  # type: ignore[no-any-return]
+
+
+class ReferenceSharedTrunk(DSPP):  # type: ignore[misc]  # gpytorch ships no types
+    """GPyTorch layers equal to a ``shared_trunk`` :class:`GPActorCritic`: one trunk layer whose
+    output both heads read, one set of quadrature weights, and the two likelihoods."""
+
+    def __init__(self, model: GPActorCritic) -> None:
+        if model.architecture != "shared_trunk" or len(model.trunk.layers) != 1:
+            raise ValueError("the reference is built for a one-layer shared trunk")
+        q = model.raw_weights.shape[0]
+        super().__init__(q)
+        dtype = model.raw_weights.dtype
+        self.trunk = ReferenceLayer(model.trunk.layer(0), q, squeeze=False)
+        self.policy_head = ReferenceLayer(model.policy_head.layer(0), q, squeeze=False)
+        self.value_head = ReferenceLayer(model.value_head.layer(0), q, squeeze=True)
+        self.policy_likelihood = gpytorch.likelihoods.MultitaskGaussianLikelihood(
+            num_tasks=model.act_dim, rank=0, has_global_noise=False
+        ).to(dtype)
+        self.value_likelihood = gpytorch.likelihoods.GaussianLikelihood().to(dtype)
+        self.to(dtype)
+        with torch.no_grad():
+            self.raw_quad_weights.copy_(model.raw_weights)
+            self.policy_likelihood.raw_task_noises.copy_(model.raw_policy_noise)
+            self.value_likelihood.noise_covar.raw_noise.copy_(model.raw_value_noise)
+
+    def forward(self, x: Tensor) -> Any:
+        hidden = self.trunk(x)
+        return self.policy_head(hidden), self.value_head(hidden)
+
+    def loss(
+        self, obs: Tensor, actions: Tensor, targets: Tensor, num_data: int, beta: float
+    ) -> Tensor:
+        """Mean mixture log-likelihoods of ``actions (n, A)`` and ``targets (n,)`` (GPyTorch's
+        DeepPredictiveLogLikelihood term with the shared weights) minus ``beta * KL / num_data``,
+        the KL of the three layers each counted once."""
+        policy, value = self(obs)
+        mll = gpytorch.mlls.DeepPredictiveLogLikelihood
+        n = obs.shape[0]
+        log_lik = (
+            mll(self.policy_likelihood, self, num_data=num_data)._log_likelihood_term(
+                policy, actions
+            )
+            + mll(self.value_likelihood, self, num_data=num_data)._log_likelihood_term(
+                value, targets
+            )
+        ) / n
+        kl = sum(
+            layer.variational_strategy.kl_divergence().sum()
+            for layer in (self.trunk, self.policy_head, self.value_head)
+        )
+        return log_lik - beta * kl / num_data  # type: ignore[no-any-return]
