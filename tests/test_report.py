@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from pathlib import Path
 
@@ -61,6 +62,34 @@ def test_the_report_holds_every_table_and_figure(report: Path) -> None:
     html = (report / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 6
     assert "figures/" not in html.replace("data:image", "")  # nothing linked, all inside
+
+
+def test_the_report_shows_no_absolute_path_of_this_machine(study: Path, report: Path) -> None:
+    """report.md and report.html name the store relative to the study file's folder; the
+    absolute URI (and the study file) stay in provenance.json."""
+    store = (study.parent / "out" / "mlflow.db").resolve()
+    shown = "MLflow store: the sqlite file `out/mlflow.db`, relative to the folder of the study "
+    for name in ("report.md", "report.html"):
+        text = (report / name).read_text()
+        assert str(study.parent) not in text, f"{name} shows a path of this machine"
+        assert str(store) not in text
+        assert shown in text.replace("<code>", "`").replace("</code>", "`"), name
+    provenance = json.loads((report / "provenance.json").read_text())
+    assert provenance["tracking_uri"] == f"sqlite:///{store.as_posix()}"
+    assert provenance["study_file"] == str(study.resolve())
+
+
+def test_the_store_shown_in_a_report() -> None:
+    from gppo.analysis.text import shown_store
+
+    study = "/home/a/project/studies/quick.yaml"
+    assert shown_store("sqlite:////home/a/project/runs/quick/mlflow.db", study) == (
+        "MLflow store: the sqlite file `../runs/quick/mlflow.db`, relative to the folder of the "
+        "study file `quick.yaml` (absolute in `provenance.json`)"
+    )
+    assert shown_store("http://127.0.0.1:5000", study) == "MLflow store `http://127.0.0.1:5000`"
+    assert "`mlflow.db`" in shown_store("sqlite:////home/a/mlflow.db", None)
+    assert "/home/a" not in shown_store("sqlite:////home/a/mlflow.db", None)
 
 
 def test_tables_hold_the_cells(report: Path) -> None:

@@ -6,7 +6,9 @@ as reproducible as the tables (no dates, no timings).
 
 from __future__ import annotations
 
+import posixpath
 from collections.abc import Mapping, Sequence
+from pathlib import PurePosixPath
 from typing import Any
 
 from gppo.analysis.document import Section
@@ -242,6 +244,29 @@ def comparison(
     )
 
 
+def shown_store(uri: str, study_file: str | None) -> str:
+    """The MLflow store as the report names it: a sqlite file relative to the study file's
+    folder, any other URI (a server's address) as it is.
+
+    A report travels (mailed, committed, archived), and the absolute paths of the machine that
+    made it mean nothing elsewhere; ``provenance.json`` keeps them.
+    """
+    prefix = "sqlite:///"
+    if not uri.startswith(prefix):
+        return f"MLflow store `{uri}`"
+    path = PurePosixPath(uri[len(prefix) :])
+    if not path.is_absolute():
+        return f"MLflow store: the sqlite file `{path}`"
+    if study_file is None:  # frames not read through a study file: the file's name only
+        return f"MLflow store: the sqlite file `{path.name}` (full path in `provenance.json`)"
+    study = PurePosixPath(study_file)
+    relative = posixpath.relpath(path, study.parent)
+    return (
+        f"MLflow store: the sqlite file `{relative}`, relative to the folder of the study file "
+        f"`{study.name}` (absolute in `provenance.json`)"
+    )
+
+
 def provenance(frames: StudyFrames) -> Section:
     """What produced the numbers."""
     p: Mapping[str, Any] = frames.provenance
@@ -249,7 +274,7 @@ def provenance(frames: StudyFrames) -> Section:
     items = (
         f"study config hash `{p.get('study_hash', '?')}` over the {p.get('planned_runs', '?')} "
         "planned runs' config hashes",
-        f"MLflow store `{p.get('tracking_uri', '?')}`",
+        shown_store(str(p.get("tracking_uri", "?")), p.get("study_file")),
         "git commit of the runs: "
         + ", ".join(f"`{c}`" for c in p.get("git_commits", []))
         + f" (dirty: {', '.join(p.get('git_dirty', []))})",

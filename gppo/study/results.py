@@ -269,10 +269,11 @@ def _provenance(
 
     return {
         "study": spec.name,
+        "study_file": None if spec.source is None else str(spec.source.resolve()),
         "study_hash": study_hash(plan),
         "planned_runs": len(plan.runs),
         "evaluation": spec.evaluation.model_dump(mode="json"),
-        "tracking_uri": uri,
+        "tracking_uri": _absolute(uri),
         "git_commits": tag_values("git_commit"),
         "git_dirty": tag_values("git_dirty"),
         "python": tag_values("python"),
@@ -284,6 +285,15 @@ def _provenance(
             for row in cells.itertuples()
         ],
     }
+
+
+def _absolute(uri: str) -> str:
+    """``uri``, with a relative sqlite path made absolute (it is relative to this process's
+    working directory, which the provenance of a report does not record)."""
+    db = sqlite_path(uri)
+    if db is None or db.is_absolute():
+        return uri
+    return f"sqlite:///{db.resolve().as_posix()}"
 
 
 def load_results(

@@ -32,6 +32,7 @@ import gymnasium as gym
 import yaml
 from pydantic import (
     Field,
+    PrivateAttr,
     StrictBool,
     StrictInt,
     StrictStr,
@@ -293,6 +294,16 @@ class StudySpec(Section):
     """Where the runs run: local processes (default) or a Ray cluster."""
     tuning: TuningSpec | None = None
     """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning_spec`)."""
+    _source: Path | None = PrivateAttr(default=None)
+
+    @property
+    def source(self) -> Path | None:
+        """The study file this spec was loaded from (``None`` for one built in code)."""
+        return self._source
+
+    def where(self, field: str) -> str:
+        """``<study file>: <field>``, how an error about one of its settings begins."""
+        return field if self._source is None else f"{self._source}: {field}"
 
     @model_validator(mode="before")
     @classmethod
@@ -445,9 +456,11 @@ def load_study(path: str | Path) -> StudySpec:
         )
     assert root is not None  # a mapping came from a node
     try:
-        return StudySpec.model_validate(data, context={"base": Path(path).parent})
+        spec = StudySpec.model_validate(data, context={"base": Path(path).parent})
     except ValidationError as err:
         raise _file_error(file, root, err) from None
+    spec._source = Path(path)
+    return spec
 
 
 def _file_error(file: str, root: yaml.Node, err: ValidationError) -> StudyFileError:
