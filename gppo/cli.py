@@ -21,6 +21,7 @@ from gppo.checkpoint import save_checkpoint
 from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
 from gppo.errors import UsageError
 from gppo.evaluation import evaluate
+from gppo.folders import check_writable
 from gppo.models.dspp import NumericalError
 
 # No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
@@ -90,6 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         make_env(args.env, p).close()
     env = EnvSpec(args.env, perturbation, args.num_envs or entry.default_num_envs)
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
+    check_writable(out_dir, "--out")
     label = f"{args.algo} {env.name} seed {args.seed}"
     out.print(f"training {label} for {budget} -> {out_dir}")
     config, result = train(
@@ -231,16 +233,12 @@ class LiveDisplay:
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.live import Live
 
-    from gppo.study.executors import LocalExecutor, RayExecutor
-    from gppo.study.runner import run_study, statuses
+    from gppo.study.executors import make_executor
+    from gppo.study.runner import check_study, run_study, statuses
 
     spec, plan = _load(args.study)
-    workers = args.workers or getattr(spec.executor, "workers", None)
-    executor = (
-        RayExecutor(spec.executor.address, spec.executor.resources)
-        if spec.executor.kind == "ray"
-        else LocalExecutor(workers)
-    )
+    executor = make_executor(spec, args.workers)
+    check_study(spec)
     todo = [
         r.name
         for r, s in zip(plan.runs, statuses(spec, plan).values(), strict=True)
@@ -289,12 +287,13 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from gppo.study.tuning.export import export_best
     from gppo.study.tuning.figures import write_tuning_figures
     from gppo.study.tuning.job import tuning_job
-    from gppo.study.tuning.runner import run_tuning
+    from gppo.study.tuning.runner import check_tuning, figures_folder, run_tuning
     from gppo.study.tuning.search import decoded_params, open_study
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
     spec = load_study(args.study)
     job = tuning_job(spec, args.storage)
+    check_tuning(job, Path(args.export) if args.export else None)
     t = job.tuning
     out.print(
         f"tuning {t.algorithm} on {t.env}: {t.trials} trials x {len(t.seeds)} seeds x "
@@ -316,7 +315,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if best is not None:
         params = decoded_params(t, best.params)
         out.print(f"best: trial {best.number}, objective {best.value:.4g}, {params}")
-    folder = job.output / "report" / "tuning"
+    folder = figures_folder(job)
     written = write_tuning_figures(open_study(job), folder)
     out.print(
         f"figures in {folder}: "

@@ -32,6 +32,7 @@ from gppo.analysis.scores import reference_perturbation
 from gppo.analysis.settings import Settings
 from gppo.analysis.text import sections
 from gppo.errors import UsageError
+from gppo.folders import check_writable
 
 log = logging.getLogger(__name__)
 
@@ -88,14 +89,18 @@ class ReportOptions:
 
 
 def check_output(out: Path) -> None:
-    """Refuse to replace a folder that holds anything but an earlier report.
+    """Refuse to replace a folder that holds anything but an earlier report, and a folder that
+    cannot be made or written (:func:`~gppo.folders.check_writable`; nothing is created).
 
     Raises:
-        UsageError: ``out`` is a file, or a folder without ``report.md`` that holds anything
-            but the sub-reports in :data:`KEPT`.
+        UsageError: ``out`` is a file, a folder without ``report.md`` that holds anything but
+            the sub-reports in :data:`KEPT`, or a folder that cannot be made or written.
     """
     if out.is_file():
         raise UsageError(f"--out {out}: is a file, not a folder")
+    # The report is staged beside the folder and renamed into place: an existing folder's
+    # parent is written too.
+    check_writable(out.parent if out.is_dir() else out, "--out")
     foreign = [p for p in out.iterdir() if p.name not in KEPT] if out.is_dir() else []
     if foreign and not (out / _MARKER).is_file():
         raise UsageError(

@@ -18,8 +18,13 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from gppo.errors import UsageError
 from gppo.study.cell import RunOutcome, TrackingContext, execute_run
 from gppo.study.plan import RunSpec
+from gppo.study.spec import StudySpec
+
+#: The install that brings Ray, as the README gives it.
+RAY_INSTALL = "pip install -c constraints.txt -e .[ray]"
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,36 @@ def _drain(updates: Any, events: EventSink) -> None:
             events(updates.get_nowait())
         except queue.Empty:
             return
+
+
+def make_executor(spec: StudySpec, workers: int | None = None) -> Executor:
+    """The executor the study's ``executor`` section names; ``workers`` overrides a local one's.
+
+    Raises:
+        UsageError: the study asks for Ray and Ray cannot be imported here.
+    """
+    section = spec.executor
+    if section.kind == "ray":
+        require_ray(spec.where("executor.kind"))
+        return RayExecutor(section.address, section.resources)
+    return LocalExecutor(workers or section.workers)
+
+
+def require_ray(label: str) -> None:
+    """Import Ray now, before anything is started or created, and say plainly if it is absent.
+
+    Raises:
+        UsageError: ``<label>: ray: Ray is not installed ...``, with the install that brings it.
+    """
+    try:
+        import ray  # noqa: F401  # only users of this executor need Ray installed
+    except ImportError as err:
+        if err.name == "ray":
+            raise UsageError(
+                f"{label}: ray: Ray is not installed in this Python environment "
+                f"({sys.executable}); install it with {RAY_INSTALL}"
+            ) from None
+        raise UsageError(f"{label}: ray: Ray is installed but cannot be imported: {err}") from None
 
 
 class RayExecutor:

@@ -1,5 +1,7 @@
 """The study runner: from a plan to exactly one FINISHED MLflow run per grid cell.
 
+Before anything is created, :func:`check_study` refuses an output folder that cannot be made or
+written and a store that is damaged, foreign or does not answer (one line each). Then
 ``run_study`` holds a lock on the study's output folder (one runner per study at a time, so a
 RUNNING cell it finds at start is stale: left by a runner that was killed), opens or creates the
 study's experiment and parent run, skips cells whose config hash already has a FINISHED run,
@@ -19,12 +21,25 @@ from pathlib import Path
 from mlflow.entities import Run
 
 from gppo.errors import UsageError
+from gppo.folders import check_writable
 from gppo.study.cell import RunOutcome, TrackingContext
 from gppo.study.executors import EventSink, Executor
 from gppo.study.plan import Plan
 from gppo.study.provenance import git_provenance
 from gppo.study.spec import StudySpec
+from gppo.study.stores import check_tracking_store
 from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, sqlite_path
+
+
+def check_study(spec: StudySpec) -> None:
+    """Check what running ``spec`` writes to, creating nothing: the output folder (made or
+    written), the study's MLflow store (:func:`~gppo.study.stores.check_tracking_store`).
+
+    Raises:
+        UsageError: one line naming the folder, file or address and the cause.
+    """
+    check_writable(Path(spec.output), spec.where("output"))
+    check_tracking_store(spec.tracking_uri)
 
 
 @contextmanager
@@ -102,10 +117,17 @@ def _parent_run(
 
 
 def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink) -> StudyResult:
-    """Run every cell of ``plan`` that has no FINISHED run yet; see the module docstring."""
+    """Run every cell of ``plan`` that has no FINISHED run yet; see the module docstring.
+
+    Raises:
+        UsageError: :func:`check_study` refuses the study, or another runner holds it.
+    """
     result = StudyResult()
+    check_study(spec)
+    # Opened before the lock, which creates the output folder: a store that cannot be used
+    # leaves nothing behind.
+    store = Store(spec.tracking_uri)
     with study_lock(Path(spec.output)):
-        store = Store(spec.tracking_uri)
         experiment_id = store.study_experiment(spec.name, Path(spec.output))
         provenance = {**git_provenance(), "study": spec.name}
         parent = _parent_run(store, experiment_id, spec, provenance)

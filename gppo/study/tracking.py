@@ -25,6 +25,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from gppo.algorithms.progress import Progress
+from gppo.study.stores import check_tracking_store
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -83,11 +84,17 @@ def initialize_sqlite(uri: str) -> None:
 
 
 class Store:
-    """An MLflow tracking store (sqlite file, server URL, ...) with retries on lock contention."""
+    """An MLflow tracking store (sqlite file, server URL, ...) with retries on lock contention.
+
+    Opening one checks it first (:func:`~gppo.study.stores.check_tracking_store`): a damaged or
+    foreign sqlite file, or a server that does not answer, is a one-line
+    :class:`~gppo.errors.UsageError` before MLflow touches it.
+    """
 
     def __init__(self, uri: str, retry_seconds: float = 120.0) -> None:
         self.uri = uri
         self.retry_seconds = retry_seconds
+        check_tracking_store(uri)
         self.call(initialize_sqlite, uri)
         self.client = MlflowClient(tracking_uri=uri)
 

@@ -30,6 +30,7 @@ class TuningJob:
         storage: the Optuna storage URL.
         tracking_uri: the MLflow store.
         output: the study's folder (locks, default storage, report figures).
+        source: the study file (``None`` for a study built in code).
     """
 
     study: str
@@ -39,6 +40,11 @@ class TuningJob:
     storage: str
     tracking_uri: str
     output: Path
+    source: Path | None = None
+
+    def where(self, field: str) -> str:
+        """``<study file>: <field>``, how an error about one of the study's settings begins."""
+        return field if self.source is None else f"{self.source}: {field}"
 
     @property
     def num_envs(self) -> int:
@@ -90,4 +96,5 @@ def tuning_job(spec: StudySpec, storage: str | None = None) -> TuningJob:
         url,
         spec.tracking_uri,
         output,
+        spec.source,
     )

@@ -18,10 +18,13 @@ from pathlib import Path
 import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
+from gppo.errors import UsageError
+from gppo.folders import check_writable
 from gppo.study.cell import TrackingContext, flatten
 from gppo.study.executors import init_worker, interrupt_pool, worker_queue
 from gppo.study.provenance import git_provenance, package_versions
 from gppo.study.runner import study_lock
+from gppo.study.stores import check_optuna_storage, check_tracking_store
 from gppo.study.tracking import ROLE, TAG_PREFIX, Store
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
@@ -200,19 +203,52 @@ def recover_stale(
     return sum(states.get(str(n)) == "FAIL" for n in before)
 
 
+def check_tuning(job: TuningJob, export: Path | None = None) -> None:
+    """Check what tuning ``job`` writes to, creating nothing: the study's output folder and the
+    figures' folder in it, the folder of ``export`` (the ``--export`` file), the MLflow store
+    and the Optuna storage (:mod:`gppo.study.stores`; a sqlite file not made yet needs a
+    folder that can be made).
+
+    Raises:
+        UsageError: one line naming the folder, file or address and the cause.
+    """
+    check_writable(job.output, job.where("output"))
+    check_writable(figures_folder(job), job.where("output"))
+    if export is not None:
+        if export.is_dir():
+            raise UsageError(f"--export {export}: is a folder, not a file")
+        check_writable(export.parent, f"--export {export}")
+    check_tracking_store(job.tracking_uri)
+    check_optuna_storage(job.storage)
+
+
+def figures_folder(job: TuningJob) -> Path:
+    """Where ``tune`` writes the search's figures: ``<output>/report/tuning``."""
+    return job.output / "report" / "tuning"
+
+
 def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None) -> TuningResult:
     """Run the trials the job still lacks (see the module docstring); returns where it stands.
 
+    Args:
+        job: the search.
+        workers: trials at a time (1: in this process).
+        events: hears each trial start, periodic evaluation and end.
+
     Raises:
-        UsageError: another ``tune`` holds the study, or the storage cannot be opened.
+        UsageError: :func:`check_tuning` refuses the job, another ``tune`` holds the study, or
+            the storage cannot be opened.
     """
     sink = events or (lambda event: None)
+    check_tuning(job)
+    # Opened before the lock, which creates the output folder: a store that cannot be used
+    # leaves nothing behind.
+    store = Store(job.tracking_uri)
     with study_lock(job.output, "tuner"):
         study = open_study(job)
         if not study.get_trials(deepcopy=False):
             for start in job.tuning.start_from:
                 study.enqueue_trial(_encoded_start(job.tuning, start), skip_if_exists=True)
-        store = Store(job.tracking_uri)
         experiment_id = store.study_experiment(job.study, job.output)
         provenance = {**git_provenance(), "study": job.study}
         parent = _parent_run(store, experiment_id, job, provenance)

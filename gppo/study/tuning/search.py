@@ -14,6 +14,7 @@ import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from gppo.errors import UsageError
+from gppo.study.stores import check_optuna_storage
 from gppo.study.tracking import sqlite_path
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.spec import CategoricalParam, FloatParam, IntParam, TuningSpec
@@ -28,7 +29,13 @@ _USED = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
 
 
 def open_study(job: TuningJob) -> optuna.Study:
-    """The job's Optuna study, created on first use, with heartbeats on (sqlite or any RDB)."""
+    """The job's Optuna study, created on first use, with heartbeats on (sqlite or any RDB).
+
+    Raises:
+        UsageError: the storage is refused by
+            :func:`~gppo.study.stores.check_optuna_storage`, or cannot be opened.
+    """
+    check_optuna_storage(job.storage)
     db = sqlite_path(job.storage)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
