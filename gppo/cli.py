@@ -10,6 +10,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -189,51 +190,93 @@ class LiveDisplay:
     """The runner's live view: counts of done/running/failed runs, each run's progress, ETA."""
 
     def __init__(self, names: Sequence[str]) -> None:
-        self.state = {name: "queued" for name in names}
-        self.progress: dict[str, tuple[int, int]] = {}
-        self.started = time.perf_counter()
+        from gppo.study.progress import StudyProgress
+
+        self.tracker = StudyProgress(names)
 
     def __call__(self, event: Any) -> None:
-        if event.kind == "started":
-            self.state[event.name] = "running"
-        elif event.kind == "progress":
-            self.progress[event.name] = (event.done, event.total)
-        elif event.outcome is not None:
-            self.state[event.name] = event.outcome.status
-            if event.outcome.status != "FINISHED":
-                err.print(f"run {event.name} {event.outcome.status}: {event.outcome.error}")
+        self.tracker.update(event)
+        if event.kind == "ended" and event.outcome.status != "FINISHED":
+            err.print(f"run {event.name} {event.outcome.status}: {event.outcome.error}")
 
     def render(self) -> Any:
         from rich.table import Table
 
-        done = sum(s == "FINISHED" for s in self.state.values())
-        failed = sum(s in ("FAILED", "KILLED") for s in self.state.values())
-        running = [n for n, s in self.state.items() if s == "running"]
-        fractions = [
-            min(self.progress.get(n, (0, 1))[0] / max(self.progress.get(n, (0, 1))[1], 1), 1.0)
-            for n in running
-        ]
-        total = len(self.state)
-        complete = done + failed + sum(fractions)
-        elapsed = time.perf_counter() - self.started
-        eta = elapsed * (total - complete) / complete if complete > 0 else float("nan")
+        now = self.tracker.standing()
+        eta = float("nan") if now.eta is None else now.eta
         table = Table(
-            title=f"{done} finished, {len(running)} running, {failed} failed, "
-            f"{total - done - failed - len(running)} queued of {total}; "
-            f"elapsed {elapsed:.0f}s, ETA {eta:.0f}s"
+            title=f"{now.finished} finished, {now.running} running, {now.failed} failed, "
+            f"{now.remaining} queued of {now.total}; "
+            f"elapsed {now.elapsed:.0f}s, ETA {eta:.0f}s"
         )
         table.add_column("running run")
         table.add_column("progress", justify="right")
-        for name, fraction in zip(running, fractions, strict=True):
-            d, t = self.progress.get(name, (0, 0))
-            table.add_row(name, f"{d:,}/{t:,} ({100 * fraction:.0f}%)")
+        for name, done, total, fraction in self.tracker.running():
+            table.add_row(name, f"{done:,}/{total:,} ({100 * fraction:.0f}%)")
         return table
+
+
+def _watched() -> bool:
+    """Whether stdout is a terminal, where someone watches a live display. Asked of the stream
+    itself: rich counts FORCE_COLOR (set in many CI setups) as a terminal, and a live display
+    written to a log file is a heap of cursor movements."""
+    return sys.stdout.isatty()
+
+
+def _duration(seconds: float | None) -> str:
+    """``42s``, ``7m05s``, ``3h20m``, ``2d04h``; ``unknown`` for ``None``."""
+    if seconds is None:
+        return "unknown"
+    s = round(seconds)
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+def _status_line(now: Any, what: str) -> str:
+    return (
+        f"status: {now.finished} finished, {now.running} running, {now.failed} failed, "
+        f"{now.remaining} remaining of {now.total} {what}; elapsed {_duration(now.elapsed)}, "
+        f"ETA {_duration(now.eta)}"
+    )
+
+
+class PlainProgress:
+    """The runner's progress as plain lines, for a stdout nobody watches live (a file, a pipe,
+    CI): a line when a run starts, one when it ends, and :meth:`status` lines."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        from gppo.study.progress import StudyProgress
+
+        self.tracker = StudyProgress(names)
+
+    def __call__(self, event: Any) -> None:
+        self.tracker.update(event)
+        if event.kind == "started":
+            out.print(f"started {event.name}")
+        elif event.kind == "ended":
+            outcome = event.outcome
+            returns = ", ".join(f"{k} {v:.1f}" for k, v in outcome.final_returns.items())
+            result = f", final return {returns}" if returns else ""
+            error = f": {outcome.error}" if outcome.error else ""
+            out.print(
+                f"ended {outcome.name}: {outcome.status} in {_duration(outcome.seconds)}"
+                f"{result}{error}"
+            )
+
+    def status(self) -> None:
+        out.print(_status_line(self.tracker.standing(), "runs"))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.live import Live
 
     from gppo.study.executors import make_executor
+    from gppo.study.progress import every
     from gppo.study.runner import check_study, run_study, statuses
 
     spec, plan = _load(args.study)
@@ -248,15 +291,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"study {spec.name!r}: {len(plan.runs)} runs, {len(todo)} to run; "
         f"tracking {spec.tracking_uri}"
     )
-    display = LiveDisplay(todo)
-    with Live(display.render(), console=out, refresh_per_second=2, transient=False) as live:
+    if _watched():
+        display = LiveDisplay(todo)
+        with Live(display.render(), console=out, refresh_per_second=2, transient=False) as live:
 
-        def events(event: Any) -> None:
-            display(event)
-            live.update(display.render())
+            def events(event: Any) -> None:
+                display(event)
+                live.update(display.render())
 
-        result = run_study(spec, plan, executor, events)
-    out.print()
+            result = run_study(spec, plan, executor, events)
+        out.print()
+    else:
+        plain = PlainProgress(todo)
+        with every(args.status_interval, plain.status):
+            result = run_study(spec, plan, executor, plain)
     finished = sum(o.status == "FINISHED" for o in result.outcomes)
     out.print(
         f"done: {finished} finished, {len(result.failed)} failed, "
@@ -283,6 +331,7 @@ def _trial_line(event: Any) -> str:
 def cmd_tune(args: argparse.Namespace) -> int:
     import optuna
 
+    from gppo.study.progress import TuningProgress, every
     from gppo.study.spec import load_study
     from gppo.study.tuning.export import export_best
     from gppo.study.tuning.figures import write_tuning_figures
@@ -301,7 +350,18 @@ def cmd_tune(args: argparse.Namespace) -> int:
         f"{args.workers} worker(s)"
     )
     out.print(f"optuna study {job.optuna_name!r} in {job.storage}")
-    result = run_tuning(job, args.workers, lambda event: out.print(_trial_line(event)))
+    progress = TuningProgress(t.trials)
+
+    def events(event: Any) -> None:
+        progress.update(event)
+        out.print(_trial_line(event))
+
+    def status() -> None:
+        out.print(_status_line(progress.standing(), "trials"))
+
+    # On a terminal the trial lines are the progress; elsewhere status lines come too.
+    with nullcontext() if _watched() else every(args.status_interval, status):
+        result = run_tuning(job, args.workers, events, progress.resumed)
     if result.recovered:
         out.print(f"{result.recovered} trial(s) left RUNNING by a dead process were failed")
     counts: dict[str, int] = {}
@@ -384,6 +444,31 @@ class Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+#: Seconds between status lines when stdout is not a terminal (``--status-interval``).
+STATUS_INTERVAL_S = 60.0
+
+
+def _add_status_interval(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--status-interval",
+        type=_seconds,
+        default=STATUS_INTERVAL_S,
+        metavar="SECONDS",
+        help="seconds between status lines (finished, running, failed, remaining, ETA) when "
+        f"stdout is not a terminal (default {STATUS_INTERVAL_S:.0f})",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="gppo-study", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -417,12 +502,14 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("study", help="the study file (study.yaml)")
         if name == "run":
             sp.add_argument("--workers", type=_positive_int, help="override executor workers")
+            _add_status_interval(sp)
         sp.set_defaults(func=func)
     sp = sub.add_parser("tune", help="tune hyperparameters with Optuna (the tuning section)")
     sp.add_argument("study", help="the study file (study.yaml) with a tuning section")
     sp.add_argument("--workers", type=_positive_int, default=1, help="trials run in parallel")
     sp.add_argument("--storage", help="Optuna storage URL (default sqlite <output>/optuna.db)")
     sp.add_argument("--export", metavar="PATH", help="write the best parameters to this file")
+    _add_status_interval(sp)
     sp.set_defaults(func=cmd_tune)
     sp = sub.add_parser("report", help="write a study's report: IQM tables, figures, report.html")
     sp.add_argument("study", help="the study file (study.yaml)")

@@ -17,7 +17,7 @@ import tempfile
 import time
 import traceback
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +54,11 @@ class TrackingContext:
 
 @dataclass(frozen=True)
 class RunOutcome:
-    """How one grid cell ended: ``FINISHED``, ``FAILED`` or ``KILLED``."""
+    """How one grid cell ended: ``FINISHED``, ``FAILED`` or ``KILLED``.
+
+    ``final_returns`` holds a FINISHED run's final evaluation mean return on each evaluation
+    perturbation, in the study's order (empty for a run that did not finish).
+    """
 
     name: str
     config_hash: str
@@ -62,6 +66,7 @@ class RunOutcome:
     run_id: str
     seconds: float
     error: str | None = None
+    final_returns: Mapping[str, float] = field(default_factory=dict)
 
 
 def flatten(prefix: str, value: Any) -> dict[str, Any]:
@@ -241,7 +246,13 @@ def execute_run(
         )
     _finish(store, run_id, status, handler, log_buffer, None)
     return RunOutcome(
-        run.name, run.config_hash, status, run_id, time.perf_counter() - started, error
+        run.name,
+        run.config_hash,
+        status,
+        run_id,
+        time.perf_counter() - started,
+        error,
+        {text: float(res.mean) for text, res in zip(run.eval_perturbations, results, strict=True)},
     )
 
 

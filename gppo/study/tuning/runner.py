@@ -10,7 +10,7 @@ import multiprocessing
 import queue
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -227,13 +227,20 @@ def figures_folder(job: TuningJob) -> Path:
     return job.output / "report" / "tuning"
 
 
-def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None) -> TuningResult:
+def run_tuning(
+    job: TuningJob,
+    workers: int = 1,
+    events: EventSink | None = None,
+    on_start: Callable[[int], None] | None = None,
+) -> TuningResult:
     """Run the trials the job still lacks (see the module docstring); returns where it stands.
 
     Args:
         job: the search.
         workers: trials at a time (1: in this process).
         events: hears each trial start, periodic evaluation and end.
+        on_start: hears, before the first trial, how many trials of the budget the search had
+            already used (those of earlier calls, after stale ones were failed).
 
     Raises:
         UsageError: :func:`check_tuning` refuses the job, another ``tune`` holds the study, or
@@ -254,6 +261,8 @@ def run_tuning(job: TuningJob, workers: int = 1, events: EventSink | None = None
         parent = _parent_run(store, experiment_id, job, provenance)
         recovered = recover_stale(study, store, experiment_id)
         before = used_trials(study)
+        if on_start is not None:
+            on_start(before)
         context = TrackingContext(store.uri, experiment_id, parent, provenance)
         status = "KILLED"
         try:
