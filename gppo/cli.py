@@ -11,6 +11,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from contextlib import nullcontext
+from importlib import metadata
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -454,6 +455,13 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _version() -> str:
+    try:
+        return metadata.version("gppo-study")
+    except metadata.PackageNotFoundError:  # imported from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 #: Seconds between status lines when stdout is not a terminal (``--status-interval``).
 STATUS_INTERVAL_S = 60.0
 
@@ -471,6 +479,7 @@ def _add_status_interval(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="gppo-study", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"gppo-study {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     p = sub.add_parser("train", help="train one run and evaluate it")
     p.add_argument("--algo", required=True, help=f"one of {', '.join(sorted(ALGORITHMS))}")

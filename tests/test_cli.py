@@ -6,6 +6,7 @@ import csv
 import json
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import pytest
@@ -103,6 +104,22 @@ def test_console_script_error(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_version(tmp_path: Path) -> None:
+    """``gppo-study --version``: the installed package's version on stdout, exit code 0."""
+    script = Path(sys.executable).parent / "gppo-study"
+    proc = subprocess.run(
+        [str(script), "--version"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == f"gppo-study {metadata.version('gppo-study')}\n"
+    assert proc.stderr == ""
 
 
 def test_tiny_successful_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
