@@ -21,16 +21,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gppo.algorithms import Progress, train
+from mlflow.exceptions import MlflowException
+
+from gppo.algorithms import Checkpointing, Progress, train
 from gppo.checkpoint import save_checkpoint
 from gppo.evaluation import EvalResult, evaluate
 from gppo.study.plan import RunSpec
 from gppo.study.provenance import package_versions
+from gppo.study.states import StateMarker, StatePolicy, read_marker
+from gppo.study.states import load as load_state
+from gppo.study.states import remove as remove_state
+from gppo.study.states import save as save_state
 from gppo.study.tracking import (
+    HASH,
     TAG_PREFIX,
     MetricBuffer,
     RunTracker,
     Store,
+    logged_points,
     metric_key,
     shared_store,
 )
@@ -44,12 +52,14 @@ EVAL_SEED_OFFSET = 10_000
 
 @dataclass(frozen=True)
 class TrackingContext:
-    """Where a worker records its run: the store, the experiment and the study's parent run."""
+    """Where a worker records its run: the store, the experiment, the study's parent run, and
+    where (and how often) runs save their resumable training state (``None``: they do not)."""
 
     uri: str
     experiment_id: str
     parent_run_id: str
     provenance: Mapping[str, str]
+    states: StatePolicy | None = None
 
 
 @dataclass(frozen=True)
@@ -157,6 +167,26 @@ def run_tags(run: RunSpec, context: TrackingContext) -> dict[str, str]:
     }
 
 
+def _resumable_run(store: Store, run: RunSpec, states: StatePolicy | None) -> str | None:
+    """The MLflow run to continue for ``run``: the one its saved state belongs to, if that run
+    is still this cell's and unfinished. A state of a deleted or finished run is dropped."""
+    if states is None or (marker := read_marker(states.folder, run.config_hash)) is None:
+        return None
+    try:
+        previous = store.call(store.client.get_run, marker.run_id)
+    except MlflowException:
+        previous = None
+    if (
+        previous is None
+        or previous.info.lifecycle_stage != "active"
+        or previous.info.status == "FINISHED"
+        or previous.data.tags.get(HASH) != run.config_hash
+    ):
+        remove_state(states.folder, run.config_hash)
+        return None
+    return marker.run_id
+
+
 def execute_run(
     run: RunSpec,
     context: TrackingContext,
@@ -164,18 +194,25 @@ def execute_run(
 ) -> RunOutcome:
     """Train and evaluate one grid cell, recording it as a child run; see the module docstring.
 
-    ``on_progress(name, done, total)`` (optional) hears of training progress in the budget's
-    unit, for the runner's live display.
+    If the cell has a saved training state (``context.states``) whose run was killed, that run
+    is reopened and training continues from the state, exactly as it would have gone on; points
+    it had already logged are not logged again. ``on_progress(name, done, total)`` (optional)
+    hears of training progress in the budget's unit, for the runner's live display.
     """
     started = time.perf_counter()
     store = shared_store(context.uri)
-    mlflow_run = store.call(
-        store.client.create_run,
-        context.experiment_id,
-        tags=run_tags(run, context),
-        run_name=run.name,
-    )
-    run_id = mlflow_run.info.run_id
+    resumed_id = _resumable_run(store, run, context.states)
+    if resumed_id is not None:
+        store.call(store.client.update_run, resumed_id, status="RUNNING")
+        run_id = resumed_id
+    else:
+        mlflow_run = store.call(
+            store.client.create_run,
+            context.experiment_id,
+            tags=run_tags(run, context),
+            run_name=run.name,
+        )
+        run_id = mlflow_run.info.run_id
     handler, log_buffer = _capture_logs()
     buffer: MetricBuffer | None = None
     try:
@@ -194,7 +231,13 @@ def execute_run(
             ),
         )
         store.call(store.client.log_text, run_id, json.dumps(spec, indent=2), "config.json")
-        buffer = MetricBuffer(store, run_id)
+        state = None
+        if resumed_id is not None:
+            assert context.states is not None
+            state = load_state(context.states.folder, run.config_hash)
+            log.info("run %s resumes at env step %d", run.name, state["env_steps"])
+        already = logged_points(store, run_id) if resumed_id is not None else None
+        buffer = MetricBuffer(store, run_id, already_logged=already)
         env, budget = run.env_spec(), run.budget
 
         def report(progress: Progress, /) -> None:
@@ -202,8 +245,15 @@ def execute_run(
                 done = progress.env_steps if budget.unit == "steps" else progress.episodes
                 on_progress(run.name, done, budget.amount)
 
-        callback = _callbacks(RunTracker(buffer), PeriodicEvaluator(run, buffer), report)
-        config, result = train(run.algorithm, env, run.seed, budget, run.config, callback)
+        evaluator = PeriodicEvaluator(run, buffer)
+        if state is not None:  # the schedule as it stood when the state was saved
+            evaluator.schedule.next_at = int(state["cell"]["eval_next_at"])
+        callback = _callbacks(RunTracker(buffer), evaluator, report)
+        checkpointing = _checkpointing(run, run_id, context.states, evaluator, state)
+        config, result = train(
+            run.algorithm, env, run.seed, budget, run.config, callback,
+            checkpointing=checkpointing,
+        )  # fmt: skip
         results = []
         for text in run.eval_perturbations:
             res = evaluate(
@@ -229,6 +279,8 @@ def execute_run(
                 Path(tmp) / "checkpoint.pt", run.algorithm, config, env, run.seed, result
             )
             store.call(store.client.log_artifact, run_id, str(path))
+        if context.states is not None:
+            remove_state(context.states.folder, run.config_hash)
         status, error = "FINISHED", None
     except KeyboardInterrupt:
         _close_quietly(buffer)
@@ -240,6 +292,8 @@ def execute_run(
         status = "FAILED"
         tb = traceback.format_exc()
         _close_quietly(buffer)
+        if context.states is not None:  # a failure would recur: the next attempt starts afresh
+            remove_state(context.states.folder, run.config_hash)
         _finish(store, run_id, status, handler, log_buffer, tb)
         return RunOutcome(
             run.name, run.config_hash, status, run_id, time.perf_counter() - started, error
@@ -254,6 +308,27 @@ def execute_run(
         error,
         {text: float(res.mean) for text, res in zip(run.eval_perturbations, results, strict=True)},
     )
+
+
+def _checkpointing(
+    run: RunSpec,
+    run_id: str,
+    states: StatePolicy | None,
+    evaluator: PeriodicEvaluator,
+    state: dict[str, Any] | None,
+) -> Checkpointing | None:
+    """Save the cell's training state on the study's schedule (with what the cell itself must
+    carry over: its evaluation schedule), and resume from ``state`` if given."""
+    if states is None:
+        return None
+    Path(states.folder).mkdir(parents=True, exist_ok=True)
+
+    def save(engine_state: dict[str, Any]) -> None:
+        engine_state["cell"] = {"eval_next_at": evaluator.schedule.next_at}
+        marker = StateMarker(run_id, run.name, int(engine_state["env_steps"]))
+        save_state(states.folder, run.config_hash, marker, engine_state)
+
+    return Checkpointing(save, states.every_steps, states.every_seconds, resume_from=state)
 
 
 def _close_quietly(buffer: MetricBuffer | None) -> None:

@@ -27,6 +27,7 @@ from gppo.study.executors import EventSink, Executor
 from gppo.study.plan import Plan
 from gppo.study.provenance import git_provenance
 from gppo.study.spec import StudySpec
+from gppo.study.states import StatePolicy, read_marker
 from gppo.study.stores import check_tracking_store
 from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, sqlite_path
 
@@ -40,6 +41,15 @@ def check_study(spec: StudySpec) -> None:
     """
     check_writable(Path(spec.output), spec.where("output"))
     check_tracking_store(spec.tracking_uri)
+
+
+def state_policy(spec: StudySpec) -> StatePolicy | None:
+    """Where the study's runs save their training states (``<output>/states``) and how often;
+    ``None`` when the study saves none (``checkpoint: {every: null}``)."""
+    if spec.checkpoint.every is None:
+        return None
+    folder = str(Path(spec.output).resolve() / "states")
+    return StatePolicy(folder, spec.checkpoint.every, spec.checkpoint.seconds)
 
 
 @contextmanager
@@ -124,6 +134,7 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     """
     result = StudyResult()
     check_study(spec)
+    states = state_policy(spec)
     # Opened before the lock, which creates the output folder: a store that cannot be used
     # leaves nothing behind.
     store = Store(spec.tracking_uri)
@@ -142,13 +153,16 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
                 result.skipped.append(run.name)
                 continue
             # Unfinished attempts at this cell (FAILED, KILLED, or RUNNING left by a killed
-            # runner), under this config or an earlier one, make way for the new run. FINISHED
-            # runs of an earlier config stay: they are results, selected apart by their hash.
+            # runner), under this config or an earlier one, make way for the new run, except
+            # the one the cell's saved training state belongs to: that run is continued.
+            # FINISHED runs of an earlier config stay: results, selected apart by their hash.
+            marker = read_marker(states.folder, run.config_hash) if states else None
+            keep = marker.run_id if marker is not None else None
             for stale in by_name.get(run.name, []):
-                if stale.info.status != "FINISHED":
+                if stale.info.status != "FINISHED" and stale.info.run_id != keep:
                     store.call(store.client.delete_run, stale.info.run_id)
             todo.append(run)
-        context = TrackingContext(store.uri, experiment_id, parent, provenance)
+        context = TrackingContext(store.uri, experiment_id, parent, provenance, states)
         status = "KILLED"
         try:
             result.outcomes = executor.run(todo, context, events)

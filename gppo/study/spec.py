@@ -235,6 +235,17 @@ class EvaluationSpec(Section):
     """Act with the policy's mean action (``true``) or sample from the policy."""
 
 
+class CheckpointSpec(Section):
+    """How often each run saves its resumable training state (``<output>/states/``), so that a
+    killed or preempted study continues its unfinished runs where they were, bit for bit."""
+
+    every: Count | None = 50_000
+    """Env steps between saves (at the first update boundary after each); ``null``: never."""
+    seconds: Annotated[float, Field(gt=0)] | None = 300.0
+    """Also save when this much training time has passed since the last save; ``null``: by
+    steps only."""
+
+
 def _cpu_count() -> int:
     return os.cpu_count() or 1
 
@@ -290,6 +301,9 @@ class StudySpec(Section):
     """Training variants (a grid axis) and evaluation variants; default: nominal only."""
     evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
     """Final and periodic evaluation settings."""
+    checkpoint: CheckpointSpec = Field(default_factory=CheckpointSpec)
+    """When runs save their resumable state (not part of a run's config hash: how often a run
+    is saved does not change what it computes)."""
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
     tuning: TuningSpec | None = None

@@ -217,10 +217,19 @@ class MetricBuffer:
     """
 
     def __init__(
-        self, store: Store, run_id: str, max_items: int = 900, max_seconds: float = 10.0
+        self,
+        store: Store,
+        run_id: str,
+        max_items: int = 900,
+        max_seconds: float = 10.0,
+        already_logged: Mapping[str, tuple[int, int]] | None = None,
     ) -> None:
         self.store, self.run_id = store, run_id
         self.max_items, self.max_seconds = max_items, max_seconds
+        # A resumed run recomputes, bit for bit, points it logged before it was killed: per key
+        # (last step logged, points at that step), the points to drop (logged_points).
+        self._skip = dict(already_logged or {})
+        self._seen_at_last: dict[str, int] = {}
         self.pending: list[Metric] = []
         self.last_flush = time.monotonic()
         self.logged = 0
@@ -232,7 +241,18 @@ class MetricBuffer:
     def add(self, key: str, value: float, step: int) -> None:
         """Queue one point. MLflow keeps one point per (key, timestamp, step, value): episodes
         that end at the same env step with equal returns would collapse into one, so a repeated
-        (key, step) gets a later timestamp, a millisecond at a time."""
+        (key, step) gets a later timestamp, a millisecond at a time. A point the run logged
+        before it was resumed is dropped (``already_logged``)."""
+        if key in self._skip:
+            last_step, count = self._skip[key]
+            if step < last_step:
+                return
+            if step == last_step:
+                seen = self._seen_at_last.get(key, 0)
+                if seen < count:
+                    self._seen_at_last[key] = seen + 1
+                    return
+            del self._skip[key]
         stamp = int(time.time() * 1000)
         last_step, last_stamp = self._last.get(key, (-1, -1))
         if last_step == step and stamp <= last_stamp:
@@ -277,6 +297,22 @@ class MetricBuffer:
                     self.store.log_batch(self.run_id, batch)
                 except BaseException as err:  # kept for close() to re-raise
                     self._error = err
+
+
+def logged_points(store: Store, run_id: str) -> dict[str, tuple[int, int]]:
+    """Per metric key of a run: the last step logged and how many points it has at that step.
+
+    Each key's points are logged in step order, and a batch is written whole or not at all, so
+    what a killed run left is, per key, a prefix of what its resumed run recomputes: this says
+    exactly where each prefix ends.
+    """
+    run = store.call(store.client.get_run, run_id)
+    out: dict[str, tuple[int, int]] = {}
+    for key in run.data.metrics:
+        history = store.call(store.client.get_metric_history, run_id, key)
+        last = max(m.step for m in history)
+        out[key] = (last, sum(1 for m in history if m.step == last))
+    return out
 
 
 class RunTracker:
