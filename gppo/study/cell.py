@@ -318,12 +318,15 @@ def _checkpointing(
     state: dict[str, Any] | None,
 ) -> Checkpointing | None:
     """Save the cell's training state on the study's schedule (with what the cell itself must
-    carry over: its evaluation schedule), and resume from ``state`` if given."""
+    carry over: its evaluation schedule), and resume from ``state`` if given. Every metric point
+    logged so far is written to the store first: a resumed run recomputes only what comes after
+    its state."""
     if states is None:
         return None
     Path(states.folder).mkdir(parents=True, exist_ok=True)
 
     def save(engine_state: dict[str, Any]) -> None:
+        evaluator.buffer.sync()
         engine_state["cell"] = {"eval_next_at": evaluator.schedule.next_at}
         marker = StateMarker(run_id, run.name, int(engine_state["env_steps"]))
         save_state(states.folder, run.config_hash, marker, engine_state)

@@ -280,6 +280,15 @@ class MetricBuffer:
             self.pending = []
         self.last_flush = time.monotonic()
 
+    def sync(self) -> None:
+        """Write everything added so far and wait until it is in the store (the writer goes on):
+        a resumable state may only be saved once the points logged before it are durable,
+        since a resumed run does not recompute them."""
+        self.flush()
+        self._batches.join()
+        if self._error is not None:
+            raise self._error
+
     def close(self) -> None:
         """Write everything still waiting and wait for the writer to finish."""
         self.flush()
@@ -297,6 +306,8 @@ class MetricBuffer:
                     self.store.log_batch(self.run_id, batch)
                 except BaseException as err:  # kept for close() to re-raise
                     self._error = err
+            self._batches.task_done()
+        self._batches.task_done()  # the closing None
 
 
 def logged_points(store: Store, run_id: str) -> dict[str, tuple[int, int]]:
