@@ -18,8 +18,8 @@ from typing import Any, NoReturn
 import yaml
 from rich.console import Console
 
-from gppo.algorithms import ALGORITHMS, Budget, Progress, get_algorithm, train
-from gppo.checkpoint import save_checkpoint
+from gppo.algorithms import ALGORITHMS, Budget, Checkpointing, Progress, get_algorithm, train
+from gppo.checkpoint import load_training_state, save_checkpoint, save_training_state
 from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
 from gppo.errors import NumericalError, UsageError
 from gppo.evaluation import evaluate
@@ -78,7 +78,47 @@ def _write_csv(path: Path, header: Sequence[str], rows: Any) -> None:
         writer.writerows(rows)
 
 
+#: The ``train`` options a resumed run takes from the run it continues (``train_args.json``).
+TRAIN_ARGS = (
+    "algo", "env", "seed", "steps", "episodes", "perturb", "eval_perturb", "eval_episodes",
+    "stochastic", "num_envs", "set", "out", "checkpoint_every",
+)  # fmt: skip
+
+
+def _train_args(args: argparse.Namespace) -> argparse.Namespace:
+    """The options of the run to train: as given, or, with ``--resume DIR``, those saved in
+    ``DIR/train_args.json`` by the run being continued (only --device and --threads may be
+    given beside it)."""
+    if args.resume is None:
+        missing = [f"--{n}" for n in ("algo", "env") if getattr(args, n) is None]
+        if args.steps is None and args.episodes is None:
+            missing.append("--steps or --episodes")
+        if missing:
+            raise UsageError(f"train needs {', '.join(missing)} (or --resume DIR)")
+        return args
+    given = [f"--{n.replace('_', '-')}" for n in ("algo", "env", "steps", "episodes", "out")]
+    given = [g for g, n in zip(given, ("algo", "env", "steps", "episodes", "out"), strict=True)
+             if getattr(args, n) is not None]  # fmt: skip
+    if given:
+        raise UsageError(f"--resume continues a run with its own options; drop {', '.join(given)}")
+    saved_path = Path(args.resume) / "train_args.json"
+    try:
+        saved = json.loads(saved_path.read_text())
+    except FileNotFoundError:
+        raise UsageError(
+            f"--resume {args.resume}: no train_args.json there (not the --out folder of a "
+            "gppo-study train run)"
+        ) from None
+    except (OSError, ValueError) as error:
+        raise UsageError(f"--resume: cannot read {saved_path}: {error}") from None
+    resumed = argparse.Namespace(**vars(args))
+    for name in TRAIN_ARGS:
+        setattr(resumed, name, saved[name])
+    return resumed
+
+
 def cmd_train(args: argparse.Namespace) -> int:
+    args = _train_args(args)
     check_env_id(args.env)
     entry = get_algorithm(args.algo)
     budget = (
@@ -93,8 +133,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     env = EnvSpec(args.env, perturbation, args.num_envs or entry.default_num_envs)
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
     check_writable(out_dir, "--out")
+    state_path = out_dir / "state.pt"
+    resume_from = None
+    if args.resume is not None:
+        if not state_path.exists():
+            raise UsageError(f"--resume {args.resume}: no saved training state (state.pt) there")
+        resume_from = load_training_state(state_path)
     label = f"{args.algo} {env.name} seed {args.seed}"
-    out.print(f"training {label} for {budget} -> {out_dir}")
+    where = f"from env step {resume_from['env_steps']:,} " if resume_from else ""
+    out.print(f"training {label} for {budget} {where}-> {out_dir}")
+    options = {name: getattr(args, name) for name in TRAIN_ARGS} | {"out": str(out_dir)}
+
+    def save(state: dict[str, Any]) -> None:
+        # The run's options go beside its first state: what --resume needs to continue it.
+        if not (out_dir / "train_args.json").exists():
+            out_dir.mkdir(parents=True, exist_ok=True)
+            (out_dir / "train_args.json").write_text(json.dumps(options, indent=2) + "\n")
+        save_training_state(state_path, state)
+
+    checkpointing = Checkpointing(
+        save if args.checkpoint_every else None, args.checkpoint_every or 1, 300.0, resume_from
+    )
     config, result = train(
         args.algo,
         env,
@@ -104,8 +163,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         ProgressPrinter(label, budget),
         args.device,
         args.threads,
+        checkpointing,
     )
-    out_dir.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out_dir / "checkpoint.pt", args.algo, config, env, args.seed, result)
     _write_csv(
         out_dir / "training_episodes.csv",
@@ -151,6 +210,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         + "\n"
     )
+    state_path.unlink(missing_ok=True)  # finished: checkpoint.pt is the result
     out.print(f"wrote {out_dir}/checkpoint.pt, evaluation.csv, training_episodes.csv, run.json")
     return 0
 
@@ -174,11 +234,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     from gppo.study.plan import plan_table
-    from gppo.study.runner import statuses
+    from gppo.study.runner import saved_steps, statuses
 
     spec, plan = _load(args.study)
     states = statuses(spec, plan)
-    out.print(plan_table(plan, states))
+    out.print(plan_table(plan, states, saved_steps(spec, plan)))
     counts: dict[str, int] = {}
     for state in states.values():
         counts[state] = counts.get(state, 0) + 1
@@ -426,6 +486,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -481,10 +551,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"gppo-study {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     p = sub.add_parser("train", help="train one run and evaluate it")
-    p.add_argument("--algo", required=True, help=f"one of {', '.join(sorted(ALGORITHMS))}")
-    p.add_argument("--env", required=True, help="Gymnasium id, e.g. Walker2d-v5")
+    p.add_argument("--algo", help=f"one of {', '.join(sorted(ALGORITHMS))}")
+    p.add_argument("--env", help="Gymnasium id, e.g. Walker2d-v5")
     p.add_argument("--seed", type=int, default=0)
-    budget = p.add_mutually_exclusive_group(required=True)
+    budget = p.add_mutually_exclusive_group()
     budget.add_argument("--steps", type=_positive_int, help="budget in env steps")
     budget.add_argument("--episodes", type=_positive_int, help="budget in training episodes")
     p.add_argument("--perturb", default="nominal", help="training dynamics, e.g. gravity=0.5")
@@ -500,6 +570,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
     p.add_argument("--out", help="output folder (default runs/<algo>-<env>-<perturb>-seed<seed>)")
+    p.add_argument(
+        "--checkpoint-every",
+        type=_non_negative_int,
+        default=50_000,
+        metavar="N",
+        help="save the resumable training state to OUT/state.pt every N env steps (and every "
+        "5 minutes); 0: never (default 50000)",
+    )
+    p.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the killed run whose --out folder is DIR, with its own options",
+    )
     p.set_defaults(func=cmd_train)
     for name, func, what in (
         ("run", cmd_run, "run every unfinished run of a study"),

@@ -85,6 +85,11 @@ evaluation:
   periodic_episodes: 5
   deterministic: true
 
+# Each run saves its resumable training state to <output>/states every 50k env steps or 5
+# minutes, whichever comes first: a killed study continues its unfinished runs from there, bit
+# for bit, in the same MLflow runs. {every: null} saves none. Not part of a run's config hash.
+checkpoint: {every: 50000, seconds: 300}
+
 executor:
   kind: local
   workers: 2

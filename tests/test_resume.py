@@ -230,3 +230,57 @@ def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
         assert torch.equal(state["payload"], torch.full((1 << 20,), float(state["i"])))
     # A half-written temporary file of the last kill may remain; the next save removes it.
     assert len([p for p in tmp_path.iterdir() if p.name != "state.pt"]) <= 1
+
+
+TRAIN = [
+    "--algo", "ppo", "--env", "Hopper-v5", "--steps", "8192", "--num-envs", "2",
+    "--set", "rollout_steps=64", "--set", "hidden=[16, 16]", "--checkpoint-every", "512",
+    "--eval-episodes", "3", "--eval-perturb", "nominal", "--eval-perturb", "gravity=0.5",
+]  # fmt: skip
+
+
+def _cli(*args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gppo.cli", "train", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+
+@pytest.mark.timeout(240)
+def test_train_killed_then_resumed_writes_what_an_uninterrupted_train_writes(
+    tmp_path: Path,
+) -> None:
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    _finish(_cli(*TRAIN, "--out", str(full)))
+    proc = _cli(*TRAIN, "--out", str(killed))
+    state = killed / "state.pt"
+    threshold = random.Random(7).randrange(1024, 5120, 128)
+
+    def saved_beyond() -> bool:
+        try:
+            return bool(state.exists() and load_training_state(state)["env_steps"] >= threshold)
+        except (OSError, RuntimeError, EOFError):  # replaced while read
+            return False
+
+    _wait_for(f"a state saved at {threshold}+ env steps", saved_beyond, proc)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=DEADLINE)
+    assert not (killed / "run.json").exists(), "the run finished before it could be killed"
+    _finish(_cli("--resume", str(killed)))
+    for name in ("evaluation.csv", "training_episodes.csv", "run.json"):
+        assert (killed / name).read_text() == (full / name).read_text(), name
+    assert not state.exists()  # finished: the final checkpoint is the result
+    ours = torch.load(killed / "checkpoint.pt", weights_only=True)["modules"]
+    ref = torch.load(full / "checkpoint.pt", weights_only=True)["modules"]
+    for name, params in ref.items():
+        for key, tensor in params.items():
+            assert torch.equal(ours[name][key], tensor), f"{name}.{key}"
+
+
+def test_resume_refuses_a_folder_without_a_train_run(tmp_path: Path) -> None:
+    proc = _cli("--resume", str(tmp_path))
+    _, err = proc.communicate(timeout=DEADLINE)
+    assert proc.returncode == 2
+    assert "train_args.json" in err.decode()
+    assert len(err.decode().strip().splitlines()) == 1

@@ -107,13 +107,21 @@ def _kill_after_progress(study: Path, beyond: dict[str, int]) -> dict[str, int]:
 
 
 @pytest.mark.timeout(400)
-def test_a_study_killed_twice_resumes_every_cell_from_its_state(tmp_path: Path) -> None:
+def test_a_study_killed_twice_resumes_every_cell_from_its_state(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     reference = _study(tmp_path / "reference")
     assert main(["run", str(reference)]) == 0
     study = _study(tmp_path / "killed")
 
     first = _kill_after_progress(study, {})
     second = _kill_after_progress(study, first)
+    capsys.readouterr()
+    assert main(["status", str(study)]) == 0
+    shown = capsys.readouterr().out
+    assert "saved at" in shown
+    for steps in _markers(study.parent).values():  # each unfinished cell's progress is shown
+        assert f"{steps:,} steps" in shown
     assert main(["run", str(study)]) == 0
 
     cells = _cells(study.parent)

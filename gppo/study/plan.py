@@ -186,24 +186,37 @@ def expand(spec: StudySpec) -> Plan:
     return Plan(spec.name, runs)
 
 
-def plan_table(plan: Plan, statuses: Mapping[str, str] | None = None) -> Table:
+def plan_table(
+    plan: Plan,
+    statuses: Mapping[str, str] | None = None,
+    saved_steps: Mapping[str, int] | None = None,
+) -> Table:
     """The plan as a table: run name, algorithm, env, perturbation, seed, budget, status.
 
     Args:
         plan: the expanded study.
         statuses: a run's status keyed by its name or its ``config_hash`` (the two cannot
             collide: names hold ``/``); runs in neither show ``new``.
+        saved_steps: for unfinished runs with a saved training state, by name: the env steps
+            it reached (a rerun continues from there); shown as a ``saved at`` column.
     """
     statuses = statuses or {}
     table = Table(title=f"{plan.name}: {len(plan.runs)} runs")
-    for column in ("run", "algorithm", "env", "perturbation", "seed", "budget", "status"):
-        table.add_column(column, justify="right" if column == "seed" else "left")
+    columns = ["run", "algorithm", "env", "perturbation", "seed", "budget", "status"]
+    if saved_steps is not None:
+        columns.append("saved at")
+    for column in columns:
+        table.add_column(column, justify="right" if column in ("seed", "saved at") else "left")
     for run in plan.runs:
         status = statuses.get(run.config_hash) or statuses.get(run.name) or "new"
         style = STATUS_STYLES.get(status.lower(), "")
         # Text cells: names hold brackets (gravity=[0,0,-1.62]) that are not markup.
         cells = (run.name, run.algorithm, run.env_id, run.perturbation, run.seed, run.budget)
-        table.add_row(*(Text(str(cell)) for cell in cells), Text(status, style=style))
+        row = [*(Text(str(cell)) for cell in cells), Text(status, style=style)]
+        if saved_steps is not None:
+            steps = saved_steps.get(run.name)
+            row.append(Text("" if steps is None else f"{steps:,} steps"))
+        table.add_row(*row)
     if plan.runs:
         table.caption = "evaluated on: " + ", ".join(plan.runs[0].eval_perturbations)
     return table

@@ -106,6 +106,19 @@ def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
     return {run.name: cell_status(grouped.get(run.config_hash, [])) for run in plan.runs}
 
 
+def saved_steps(spec: StudySpec, plan: Plan) -> dict[str, int]:
+    """For each planned run with a saved training state: the env steps it reached, by name."""
+    states = state_policy(spec)
+    if states is None:
+        return {}
+    out = {}
+    for run in plan.runs:
+        marker = read_marker(states.folder, run.config_hash)
+        if marker is not None:
+            out[run.name] = marker.env_steps
+    return out
+
+
 @dataclass
 class StudyResult:
     """What one ``run_study`` call did."""
