@@ -1,4 +1,4 @@
-"""How long ``gppo-study report`` takes on a large grid (issue 6's target: under 60 s at 2,000
+"""How long ``gppo-study report`` takes on a large grid (the target: under 60 s at 2,000
 bootstrap resamples for 3 algorithms x 4 environments x 5 perturbations x 5 seeds).
 
 The store is synthetic but real: a study file of GPPO, PPO and DDPG on InvertedPendulum-v5,

@@ -1,5 +1,5 @@
 """Runner plus tracking overhead: a small grid through ``run_study`` against the engine called
-directly (issue 4's target: under 5% of the training time of the same runs).
+directly (the target: under 5% of the training time of the same runs).
 
 The grid: PPO (defaults) on InvertedPendulum-v5, 3 seeds x 20k steps, final evaluation over 10
 deterministic episodes, no periodic evaluation. Each round runs it twice, alternating which goes

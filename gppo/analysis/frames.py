@@ -1,6 +1,6 @@
 """The tidy frames a report is computed from: what :mod:`gppo.study.results` reads from MLflow.
 
-Analysis reads only these frames (DESIGN.md: data flows one way), so a report can be computed
+Analysis reads only these frames (docs/design.md: data flows one way), so a report can be computed
 from any source that fills them: an MLflow store, a copied study folder, a test's synthetic data.
 Every frame keys its rows by the cell: ``algorithm``, ``env``, ``train_perturbation`` (the
 dynamics trained under, canonical string) and ``seed``.

@@ -1,4 +1,4 @@
-"""Published results to set beside a study's own: the GPPO paper's tables (DESIGN.md).
+"""Published results to set beside a study's own: the GPPO paper's tables.
 
 Cardenas-Cartagena and van der Lende, "Deep Gaussian Process Proximal Policy Optimization",
 arXiv 2511.18214 (Nov 2025): Walker2d-v5 for 10,000 episodes and Humanoid-v5 for 15,000, 3 seeds;

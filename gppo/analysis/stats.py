@@ -7,7 +7,7 @@ call under SciPy 1.17 against ~20 us for the sort below, and a bootstrap calls i
 resample (50,000 times). ``tests/test_analysis_stats.py`` checks each against rliable's and
 SciPy's own.
 
-Reproducibility (DESIGN.md): rliable's bootstrap draws its indices from NumPy's *global* RNG
+Reproducibility (docs/design.md): rliable's bootstrap draws its indices from NumPy's *global* RNG
 (``np.random.choice``), whatever ``random_state`` says. :func:`interval_estimates` therefore
 seeds the global RNG inside a save/restore block around each call, with a seed derived from the
 report's seed and a label of the estimate, so an estimate does not depend on what else was

@@ -236,9 +236,11 @@ def comparison(
             f"({episodes} episodes), both with {settings.reps:,}-resample CIs. Their evaluation "
             "reports the mean ± std of 100 episodes (our sources do not say of which seeds or "
             "checkpoint); ours pools all final-evaluation episodes of all seeds. Budgets and "
-            "seed counts are in the table. Our GPPO also differs from the authors' code where "
-            "DESIGN.md lists their quirks (one mixture component per env and step, actions with "
-            "the likelihood noise, the KL counted once, truncation bootstrapped).",
+            "seed counts are in the table. Our GPPO also differs from the authors' code on "
+            "purpose: a mixture component drawn per env and per step (theirs: one per step, "
+            "shared by all envs), actions sampled with the likelihood noise that their "
+            "log-probabilities include, each layer's KL counted once, and time-limit truncation "
+            "bootstrapped rather than treated as termination.",
         ),
         _tabs(made, "paper"),
     )

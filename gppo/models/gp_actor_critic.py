@@ -1,6 +1,6 @@
 """GPPO's actor and critic: Deep Sigma-Point Processes with Gaussian likelihoods.
 
-Two architectures (issue 3):
+Two architectures:
 
 - ``separate``: two DSPPs, as the seed describes: the policy maps ``obs -> hidden -> A`` and
   the value ``obs -> hidden -> 1``, each with its own mixture weights.

@@ -5,7 +5,7 @@ The grid is seeds x algorithms x environments x training perturbations, in that 
 A run's ``config_hash`` covers everything that determines its result and nothing else: the same
 study on another machine gives the same hashes, a changed hyperparameter, budget, seed,
 perturbation or evaluation setting changes them, and the study's name, output folder, tracking
-URI and executor do not (the runner skips runs already FINISHED with the same hash; issue 4).
+URI and executor do not (the runner skips runs already FINISHED with the same hash).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """A study's runs in MLflow as tidy pandas frames: the one reader of MLflow on the report path.
 
-Runs are selected by the *current* plan's config hashes (issue 6): the runner keeps FINISHED
+Runs are selected by the *current* plan's config hashes: the runner keeps FINISHED
 runs of older configs of a cell, so a cell's result is the latest FINISHED run whose
 ``gppo.config_hash`` tag is the plan's hash for it; planned cells without one are listed with
 the status of their latest attempt (FAILED, KILLED, RUNNING) or as ``missing``.

@@ -13,7 +13,7 @@ A study file is one YAML mapping (annotated example: ``studies/quickstart.yaml``
 Everything is validated when the file is loaded, against the engine itself: algorithm names and
 hyperparameters through the registry, env ids through Gymnasium's registry, perturbations by
 parsing them and applying them to a freshly made env. So a typo fails at once, not hours into a
-study, and nothing is started or written before the whole file is valid (issue 4).
+study, and nothing is started or written before the whole file is valid.
 
 An error is one line, ``<file>:<line>: <dotted.field.path>: <what is wrong>``. The loader reads
 the YAML as data only: a safe loader that refuses every explicit tag (``!!python/object``,
@@ -75,7 +75,7 @@ MAX_SEEDS = 1000
 #: Executor kinds, the discriminator values of :data:`ExecutorSpec`.
 EXECUTOR_KINDS = ("local", "ray")
 #: MLflow store schemes a study may name. File stores (``./mlruns``, ``file:``) raise since
-#: MLflow 3.13 (DESIGN.md), so they are refused here rather than when the runner starts.
+#: MLflow 3.13 (docs/design.md), so they are refused here rather than when the runner starts.
 TRACKING_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "databricks")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
 
@@ -307,7 +307,7 @@ class StudySpec(Section):
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
     tuning: TuningSpec | None = None
-    """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning_spec`)."""
+    """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning.spec`)."""
     _source: Path | None = PrivateAttr(default=None)
 
     @property

@@ -1,7 +1,7 @@
 """MLflow tracking: one experiment per study, a parent run, and one child run per grid cell.
 
 Everything goes through :class:`Store`, which retries the transient "database is locked" errors
-that several processes writing one sqlite file produce (DESIGN.md), so a metric is delayed,
+that several processes writing one sqlite file produce (docs/design.md), so a metric is delayed,
 never dropped. Metrics are batched: a single ``log_metric`` costs ~24 ms on sqlite, a batch of
 200 ~45 ms, so :class:`RunTracker` buffers and flushes in batches of up to 1000.
 """

@@ -1,4 +1,4 @@
-"""Hyperparameter tuning with Optuna on the study's engine, MLflow store and study file (issue 5).
+"""Hyperparameter tuning with Optuna on the study's engine, MLflow store and study file.
 
 ``run_tuning`` runs the trials still missing from the study's ``tuning`` section:
 

@@ -1,4 +1,4 @@
-"""The ``tuning`` section of a study file: what to tune, over which space, and how (issue 5).
+"""The ``tuning`` section of a study file: what to tune, over which space, and how.
 
 ::
 
