@@ -190,6 +190,15 @@ def test_final_means_match_the_per_episode_returns(synthetic: Path) -> None:
         pooled.agg(["mean", "std"]).rename(columns={"std": "sample_std"})
     )
     np.testing.assert_allclose(merged["return_mean"], merged["mean"], rtol=1e-12)
+    # return_std is the population std over a cell's episodes (ddof 0, as the engine's
+    # evaluation computes it), not pandas' sample std: with n episodes the two differ by
+    # sqrt((n - 1) / n).
+    n = pooled.count().reindex(merged.index)
+    population_std = merged["sample_std"] * np.sqrt((n - 1) / n)
+    np.testing.assert_allclose(merged["return_std"], population_std, rtol=1e-12)
+    by_hand = pooled.apply(lambda r: float(np.sqrt(np.mean((r - r.mean()) ** 2))))
+    np.testing.assert_allclose(merged["return_std"], by_hand.reindex(merged.index), rtol=1e-12)
+    assert (merged["return_std"] > 0).all()
 
 
 def test_runs_of_an_older_config_and_unfinished_attempts_are_not_used(tmp_path: Path) -> None:
