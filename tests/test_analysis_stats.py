@@ -109,15 +109,48 @@ def test_estimates_are_reproducible_and_leave_the_global_rng_alone(scores: np.nd
     assert not np.array_equal(first.low, run("a", seed=1).low)
 
 
-def test_two_algorithms_are_resampled_independently(scores: np.ndarray) -> None:
-    other = scores[:3] - 10.0
+def _poi_bootstrap(
+    x: np.ndarray, y: np.ndarray, reps: int, *, resample_x: bool, resample_y: bool
+) -> np.ndarray:
+    """A plain stratified bootstrap of the per-task probability of improvement, written here:
+    each algorithm's runs resampled with replacement within each task, independently of the
+    other's. Returns the 95% percentile CI as ``(2, tasks)``."""
+    rng = np.random.default_rng(2024)
+    tasks = np.arange(x.shape[1])
+    boot = []
+    for _ in range(reps):
+        a = x[rng.integers(0, len(x), x.shape), tasks] if resample_x else x
+        b = y[rng.integers(0, len(y), y.shape), tasks] if resample_y else y
+        boot.append(stats.improvement_probabilities(a, b))
+    return np.percentile(np.asarray(boot), [2.5, 97.5], axis=0)
+
+
+def test_two_algorithms_are_resampled_independently() -> None:
+    """The CI of a comparison equals a hand-written bootstrap that resamples both algorithms'
+    runs independently; resampling neither (a zero-width CI), or only one of them (a narrower
+    CI), does not."""
+    rng = np.random.default_rng(21)
+    x = rng.normal(0.0, 1.0, size=(10, 3))
+    y = rng.normal(0.3, 1.0, size=(8, 3))  # fewer runs than x, overlapping scores
+    reps = 4000
     est = stats.interval_estimates(
-        (scores, other),
-        lambda x, y: stats.improvement_probabilities(x, y),
-        reps=300,
+        (x, y),
+        lambda a, b: stats.improvement_probabilities(a, b),
+        reps=reps,
         seed=0,
         label="poi",
     )
-    assert est.point.shape == (3,)
+    np.testing.assert_allclose(est.point, stats.improvement_probabilities(x, y))
     assert np.all(est.low <= est.point)
     assert np.all(est.point <= est.high)
+    assert np.all(est.high - est.low > 0.2), "no spread: the runs were not resampled"
+
+    both = _poi_bootstrap(x, y, reps, resample_x=True, resample_y=True)
+    np.testing.assert_allclose(est.low, both[0], atol=0.03)
+    np.testing.assert_allclose(est.high, both[1], atol=0.03)
+    width = float(np.mean(est.high - est.low))
+    assert width == pytest.approx(float(np.mean(both[1] - both[0])), abs=0.03)
+    # The tolerance tells the alternatives apart: resampling one algorithm only is narrower.
+    for only_x in (True, False):
+        one = _poi_bootstrap(x, y, reps, resample_x=only_x, resample_y=not only_x)
+        assert width - float(np.mean(one[1] - one[0])) > 0.08, (only_x, width, one)
