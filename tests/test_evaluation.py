@@ -185,3 +185,65 @@ def test_tasks_without_x_position_have_nan_distances(pendulum_agent: Agent) -> N
     result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=2), 3, seed=0)
     assert np.isnan(result.distances).all()
     assert result.distances.shape == (3,)
+
+
+def _parallel_by_hand(
+    agent: Agent, env_id: str, num_envs: int, seed: int, steps_until: Any
+) -> list[list[tuple[int, float, int]]]:
+    """``num_envs`` separate envs stepped by hand in lockstep, as a vector env steps them
+    (sub-env ``i`` reset with ``seed + i``, then reset unseeded as each episode ends).
+
+    Returns, per sub-env, its episodes as ``(finish step, return, length)``; stepping stops
+    when ``steps_until(episodes)`` is true.
+    """
+    envs = [make_env(env_id) for _ in range(num_envs)]
+    generator = torch.Generator().manual_seed(seed)
+    episodes: list[list[tuple[int, float, int]]] = [[] for _ in envs]
+    try:
+        obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+        totals, lengths, step = np.zeros(num_envs), np.zeros(num_envs, dtype=int), 0
+        while not steps_until(episodes):
+            actions = agent.act(obs, deterministic=False, generator=generator)
+            step += 1
+            for i, env in enumerate(envs):
+                next_obs, reward, terminated, truncated, _ = env.step(actions[i])
+                totals[i] += float(reward)
+                lengths[i] += 1
+                if terminated or truncated:
+                    episodes[i].append((step, float(totals[i]), int(lengths[i])))
+                    totals[i], lengths[i] = 0.0, 0
+                    next_obs, _ = env.reset()
+                obs[i] = next_obs
+    finally:
+        for env in envs:
+            env.close()
+    return episodes
+
+
+def test_parallel_envs_each_give_a_fixed_share_not_the_first_to_finish() -> None:
+    """Three Hopper-v5 envs, 6 episodes, sampled actions: each env gives exactly 2, in sub-env
+    order, equal to the envs stepped by hand, although the envs' episodes differ widely in
+    length (the first 6 episodes to finish hold none of the first env's, 4 of the second's:
+    a shorter-biased set, which a "first N to finish" evaluation would return)."""
+    agent = _agent("Hopper-v5", seed=0)
+    episodes, num_envs, seed = 6, 3, 2
+    result = evaluate(
+        agent, EnvSpec("Hopper-v5", num_envs=num_envs), episodes, deterministic=False, seed=seed
+    )
+
+    share = episodes // num_envs
+    by_env = _parallel_by_hand(
+        agent, "Hopper-v5", num_envs, seed, lambda eps: all(len(e) >= share for e in eps)
+    )
+    fixed = [ep for env_episodes in by_env for ep in env_episodes[:share]]
+    assert result.lengths.tolist() == [length for _, _, length in fixed]
+    np.testing.assert_allclose(result.returns, [ret for _, ret, _ in fixed], rtol=1e-12)
+
+    # Not vacuous: the first 6 episodes to finish are not the fixed shares here.
+    first_to_finish = sorted(
+        (ep for env_episodes in by_env for ep in env_episodes), key=lambda ep: ep[0]
+    )[:episodes]
+    taken = [sum(ep in env_episodes for ep in first_to_finish) for env_episodes in by_env]
+    assert taken != [share] * num_envs, by_env
+    assert sorted(ep[2] for ep in first_to_finish) != sorted(ep[2] for ep in fixed), by_env
+    assert result.lengths.mean() > np.mean([ep[2] for ep in first_to_finish]) + 5
