@@ -138,8 +138,71 @@ def test_a_tiny_tuning_run_records_every_trial_in_optuna_and_mlflow(
     assert "trial 2 COMPLETE" in out
     figures = tmp_path / "out" / "report" / "tuning"
     for name in ("optimization_history", "param_importances", "parallel_coordinate"):
-        assert (figures / f"{name}.png").stat().st_size > 0
-        assert (figures / f"{name}.pdf").stat().st_size > 0
+        check_figure_files(figures, name)
+
+
+def check_figure_files(folder: Path, name: str) -> None:
+    """``name.png`` decodes to an 8 x 5 inch image at 120 dpi that shows data, and ``name.pdf``
+    is a PDF document. Axes, ticks and labels are drawn in greys only; Optuna draws the trials
+    in colour (markers, lines, bars), so an empty plot has no coloured pixel at all."""
+    import matplotlib.image
+
+    image = matplotlib.image.imread(folder / f"{name}.png")[..., :3]
+    assert image.shape[:2] == (600, 960), (name, image.shape)
+    coloured = int(((image.max(axis=-1) - image.min(axis=-1)) > 0.2).sum())
+    assert coloured > 200, f"{name}.png has {coloured} coloured pixels: no data drawn"
+    pdf = (folder / f"{name}.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF-"), name
+    assert pdf.rstrip().endswith(b"%%EOF"), name
+
+
+def test_the_tuning_figures_show_the_trials(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The figures plot the study's own trials: the optimisation history's points are the
+    trials' values in trial order, with the best-so-far line over them, and the parallel
+    coordinates have one line per completed trial. Optuna's own plots are kept (the test
+    only records what each returned)."""
+    from gppo.study.tuning import figures
+
+    values = [3.0, -1.0, 7.5, 2.0, 9.0]
+    study = optuna.create_study(direction="maximize")
+    for i, value in enumerate(values):
+        study.add_trial(
+            optuna.trial.create_trial(
+                params={"x": float(i), "n": i % 3},
+                distributions={
+                    "x": optuna.distributions.FloatDistribution(0.0, 10.0),
+                    "n": optuna.distributions.IntDistribution(0, 2),
+                },
+                value=value,
+            )
+        )
+    drawn: dict[str, object] = {}
+    real = figures._plots()
+
+    def recording(name: str) -> object:
+        def plot(s: optuna.Study) -> object:
+            drawn[name] = out = real[name](s)
+            return out
+
+        return plot
+
+    monkeypatch.setattr(figures, "_plots", lambda: {n: recording(n) for n in real})
+    written = figures.write_tuning_figures(study, tmp_path)
+    assert set(drawn) == set(written) == set(real)
+    for name in ("optimization_history", "param_importances", "parallel_coordinate"):
+        assert written[name] == str(tmp_path / f"{name}.png")
+        check_figure_files(tmp_path, name)
+
+    history = drawn["optimization_history"]
+    points = np.concatenate([c.get_offsets() for c in history.collections])  # type: ignore[attr-defined]
+    assert sorted(map(tuple, points.tolist())) == [(float(i), v) for i, v in enumerate(values)]
+    (best,) = [line for line in history.get_lines() if len(line.get_ydata()) == len(values)]  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(best.get_ydata(), np.maximum.accumulate(values))
+    parallel = drawn["parallel_coordinate"]
+    lines = [c for c in parallel.collections if len(getattr(c, "get_segments", list)()) > 0]  # type: ignore[attr-defined]
+    assert sum(len(c.get_segments()) for c in lines) == len(values)
 
 
 def test_the_same_sampler_seed_and_budget_suggest_the_same_sequence(tmp_path: Path) -> None:
