@@ -1,0 +1,185 @@
+"""Exit codes of ``gppo-study`` that other tests do not cover: a training that diverges (1),
+Ctrl-C during training (130), ``status`` of a bad study file and a second runner of a study
+that is running (2, one line on stderr)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from gppo.cli import main
+
+#: A GPPO config whose learning rate makes the first update blow up (as in
+#: tests/test_study_runner.py).
+GPPO_DIVERGES = [
+    "lr=1000000.0",
+    "rollout_steps=64",
+    "num_inducing=8",
+    "num_sigma_points=2",
+    "minibatch_size=64",
+    "target_kl=null",
+]
+#: Deadlines for conditions another process must meet; well under the 60 s per-test limit.
+WAIT_S = 40.0
+
+
+def wait_for(condition: Callable[[], bool], what: str, proc: subprocess.Popen[bytes]) -> None:
+    """Poll ``condition`` until it holds; fail naming ``what`` if ``proc`` ends first or the
+    deadline passes."""
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        if proc.poll() is not None:
+            raise AssertionError(f"the process ended ({proc.returncode}) before {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} did not happen within {WAIT_S:.0f} s")
+        time.sleep(0.05)
+
+
+def _default_sigint() -> None:
+    # A process started in the background by a shell inherits SIGINT ignored; a user's Ctrl-C
+    # reaches a foreground command, so restore the default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def start(argv: list[str], folder: Path) -> subprocess.Popen[bytes]:
+    """``python -m gppo.cli argv`` in its own session, output to ``folder/{stdout,stderr}``."""
+    with (folder / "stdout").open("wb") as out, (folder / "stderr").open("wb") as err:
+        return subprocess.Popen(
+            [sys.executable, "-m", "gppo.cli", *argv],
+            stdout=out,
+            stderr=err,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+            preexec_fn=_default_sigint,
+        )
+
+
+def stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+
+
+def test_a_diverging_training_exits_1_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["train", "--algo", "gppo", "--env", "Pendulum-v1", "--steps", "512"]
+    argv += ["--num-envs", "2", "--out", str(tmp_path / "run")]
+    for override in GPPO_DIVERGES:
+        argv += ["--set", override]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("gppo-study: training failed:"), err
+    assert "Traceback" not in err
+
+
+def test_ctrl_c_during_training_exits_130(tmp_path: Path) -> None:
+    """SIGINT to a ``train`` that is under way (it has reported progress): exit code 130 and
+    one line, not a traceback."""
+    out = tmp_path / "run"
+    argv = ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--steps", "10000000"]
+    argv += ["--num-envs", "2", "--set", "rollout_steps=64", "--out", str(out)]
+    proc = start(argv, tmp_path)
+    try:
+        wait_for(
+            lambda: (tmp_path / "stdout").stat().st_size > 0, "a progress line on stdout", proc
+        )
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
+        code = proc.wait(timeout=WAIT_S)
+    finally:
+        stop(proc)
+    err = (tmp_path / "stderr").read_text()
+    assert code == 130, err
+    assert err.strip().splitlines() == ["gppo-study: interrupted"], err
+
+
+STUDY = """\
+name: locked
+output: {out}
+seeds: 1
+algorithms:
+  - {{name: ppo, overrides: {{rollout_steps: 64, hidden: [16, 16]}}}}
+environments:
+  - {{id: Pendulum-v1, steps: {steps}, num_envs: 2}}
+evaluation: {{episodes: 1}}
+executor: {{kind: local, workers: 1}}
+"""
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        ({"rollout_steps: 64": "rollout_step: 64"}, "rollout_step"),
+        ({"seeds: 1": "seeds: [1"}, "study.yaml"),  # not YAML
+        ({"Pendulum-v1": "Pendulm-v1"}, "Pendulm-v1"),
+    ],
+    ids=["unknown key", "malformed YAML", "unknown env"],
+)
+def test_status_of_a_bad_study_file_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: dict[str, str], needle: str
+) -> None:
+    text = STUDY.format(out=tmp_path / "out", steps=256)
+    for old, new in edit.items():
+        assert old in text
+        text = text.replace(old, new)
+    study = tmp_path / "study.yaml"
+    study.write_text(text)
+    assert main(["status", str(study)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert needle in err, err
+    assert "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_status_of_a_missing_study_file_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["status", str(tmp_path / "nothing.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "nothing.yaml" in err
+
+
+def test_a_second_run_of_a_running_study_refuses_with_exit_2(tmp_path: Path) -> None:
+    """While one ``gppo-study run`` holds the study, a second one says so in one line, exits 2
+    and leaves the first running."""
+    study = tmp_path / "study.yaml"
+    study.write_text(STUDY.format(out=tmp_path / "out", steps=10_000_000))
+    lock = tmp_path / "out" / ".runner.lock"
+    proc = start(["run", str(study)], tmp_path)
+    try:
+        # The runner writes its pid into the lock file once it holds the lock.
+        wait_for(
+            lambda: lock.exists() and lock.read_text().strip() == str(proc.pid),
+            "the first runner taking the study's lock",
+            proc,
+        )
+        # In a subprocess with a deadline: a second runner that did not refuse would train.
+        try:
+            second = subprocess.run(
+                [sys.executable, "-m", "gppo.cli", "run", str(study)],
+                capture_output=True,
+                text=True,
+                timeout=WAIT_S,
+                check=False,
+            )
+        except subprocess.TimeoutExpired:
+            raise AssertionError("the second runner did not refuse: it was still running") from None
+        err = second.stderr.strip()
+        assert second.returncode == 2, err
+        assert len(err.splitlines()) == 1, err
+        assert "another gppo-study runner holds this study" in err, err
+        assert proc.poll() is None, "the first runner stopped"
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=WAIT_S) == 130
+    finally:
+        stop(proc)
