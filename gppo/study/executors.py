@@ -15,6 +15,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -97,13 +98,19 @@ class LocalExecutor:
         pool = ProcessPoolExecutor(
             self.workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
         )
-        pending: set[Future[RunOutcome]] = {pool.submit(_local_worker, r, context) for r in runs}
+        runs_of: dict[Future[RunOutcome], RunSpec] = {
+            pool.submit(_local_worker, r, context): r for r in runs
+        }
+        pending = set(runs_of)
         try:
             while pending:
                 done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
                 _drain(updates, events)
                 for future in done:
-                    outcome = future.result()
+                    try:
+                        outcome = future.result()
+                    except BrokenProcessPool as error:
+                        outcome = _worker_died(runs_of[future], error)
                     outcomes.append(outcome)
                     events(Event(outcome.name, "ended", outcome=outcome))
         except BaseException:
@@ -112,6 +119,20 @@ class LocalExecutor:
         pool.shutdown()
         _drain(updates, events)
         return outcomes
+
+
+def _worker_died(run: RunSpec, error: BrokenProcessPool) -> RunOutcome:
+    """The outcome of a run whose worker process died (killed, out of memory, a crash in native
+    code). The pool then stops every run it had not finished, so each of them ends FAILED
+    this way; the next ``gppo-study run`` runs them again."""
+    return RunOutcome(
+        run.name,
+        run.config_hash,
+        "FAILED",
+        run_id="",
+        seconds=0.0,
+        error=f"a worker process died before the run ended ({error})",
+    )
 
 
 def interrupt_pool(pool: ProcessPoolExecutor, grace: float = 15.0) -> None:
