@@ -13,7 +13,6 @@ import io
 import json
 import math
 import shutil
-import time
 from collections.abc import Collection, Sequence
 from pathlib import Path
 
@@ -271,8 +270,13 @@ def test_resolve_store(synthetic: Path, tmp_path: Path) -> None:
         resolve_store(spec, str(tmp_path / "nowhere"))
 
 
-def test_building_the_synthetic_store_is_quick(tmp_path: Path) -> None:
-    """The report tests rely on it: a dozen runs in a few seconds."""
-    started = time.perf_counter()
-    write_synthetic_study(tmp_path, seeds=6)
-    assert time.perf_counter() - started < 20
+def test_the_synthetic_store_holds_one_finished_run_per_cell(tmp_path: Path) -> None:
+    """A dozen runs, each read back as its cell's one FINISHED run (how long building takes is
+    not a test's business: benchmarks/report_speed.py builds larger stores)."""
+    path = write_synthetic_study(tmp_path, seeds=6)
+    spec = load_study(path)
+    frames = load_results(spec, expand(spec))
+    assert len(frames.cells) == 12
+    assert set(frames.cells["status"]) == {"FINISHED"}
+    assert frames.cells["run_id"].str.len().gt(0).all()
+    assert frames.problems == ()
