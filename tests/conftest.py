@@ -51,10 +51,25 @@ _TEST_TIMEOUT_S = 60
 TinyTrain = Callable[[str, int, Budget], tuple[Any, TrainResult, list[Progress]]]
 
 
+#: What to install when pytest-timeout is missing.
+_TIMEOUT_MISSING = (
+    "pytest-timeout is not installed in this Python environment ({python}), so the suite's "
+    "per-test time limits (tests/conftest.py, @pytest.mark.timeout) would silently not apply "
+    "and a hanging test would block forever: run the suite with nox -s tests (README), which "
+    "installs the test dependency group, or pip install -c constraints.txt pytest-timeout"
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Refuse to run without pytest-timeout rather than drop every test's time limit."""
+    if not config.pluginmanager.hasplugin("timeout"):
+        import sys
+
+        raise pytest.UsageError(_TIMEOUT_MISSING.format(python=sys.executable))
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Give every test a timeout (pytest-timeout, from the ``test`` dependency group)."""
-    if not config.pluginmanager.hasplugin("timeout"):
-        return
     for item in items:
         if item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(_TEST_TIMEOUT_S))
