@@ -1,7 +1,5 @@
 """The study runner against real services: an MLflow tracking server, four local workers on one
-sqlite store, and a local Ray head (issue 4: "Both are tested for real", "a test runs a study
-against a real ``mlflow server`` started on localhost", "a test with 4 workers checks the
-counts").
+sqlite store, and a local Ray head.
 
 Nothing is mocked. Each service is started by a fixture in its own session (``setsid``) and torn
 down by killing that session's processes only, so a Ray cluster or MLflow server that someone
@@ -26,7 +24,7 @@ import time
 import urllib.error
 import urllib.request
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,11 +68,29 @@ STARTUP_S = 45.0
 # ---------------------------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    """A TCP port that is free on 127.0.0.1 right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+#: Attempts at starting a service: a port picked free may be taken by another process before
+#: the service binds it (the OS cannot hand a port to a child process that binds it itself).
+START_ATTEMPTS = 3
+
+
+def free_ports(count: int) -> list[int]:
+    """``count`` distinct TCP ports that are free on 127.0.0.1 right now (the OS picks them,
+    all bound at once so that none is picked twice). Another process may still take one
+    before the service binds it: callers retry a start that fails on a taken port."""
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(socket.socket()) for _ in range(count)]
+        for sock in socks:
+            sock.bind(("127.0.0.1", 0))
+        return [int(sock.getsockname()[1]) for sock in socks]
+
+
+def port_taken(log: Path) -> bool:
+    """Whether a service's log says it could not bind its port."""
+    text = log.read_text(errors="replace").lower()
+    return any(
+        needle in text
+        for needle in ("address already in use", "failed to bind", "port is already in use")
+    )
 
 
 def kill_session(leader: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:
@@ -208,57 +224,94 @@ class MlflowServer:
     artifacts: Path
 
 
+def start_service(
+    name: str,
+    command: Callable[[list[int], Path], list[str]],
+    ready: Callable[[list[int], Path], bool],
+    *,
+    ports: int,
+    cwd: Path,
+    env: Mapping[str, str],
+    log_dir: Path,
+) -> tuple[subprocess.Popen[bytes], list[int]]:
+    """Start ``command(ports, log)`` in a session of its own, output to ``log``, and wait until
+    ``ready(ports, log)``; return the process and its ports.
+
+    ``ports`` free ports are picked for each attempt. A start that ends because one of them was
+    taken meanwhile is retried on new ones (:data:`START_ATTEMPTS` in all); any other early
+    end, or no readiness within :data:`STARTUP_S`, fails the test with the service's log.
+    """
+    for attempt in range(1, START_ATTEMPTS + 1):
+        picked = free_ports(ports)
+        log = log_dir / f"{name}-{attempt}.log"
+        with log.open("wb") as out:
+            proc = subprocess.Popen(
+                command(picked, log),
+                cwd=cwd,
+                env=dict(env),
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        try:
+            deadline = time.monotonic() + STARTUP_S
+            while not ready(picked, log):
+                if proc.poll() is not None:
+                    break
+                if time.monotonic() > deadline:
+                    pytest.fail(f"{name} not up after {STARTUP_S:.0f}s:\n{log_tail(log)}")
+                time.sleep(0.25)
+            else:
+                return proc, picked
+        except BaseException:
+            kill_session(proc)
+            raise
+        kill_session(proc)
+        if not port_taken(log):
+            pytest.fail(f"{name} exited with {proc.returncode}:\n{log_tail(log)}")
+    pytest.fail(f"{name}: its ports were taken {START_ATTEMPTS} times in a row:\n{log_tail(log)}")
+
+
 @pytest.fixture
 def mlflow_server(tmp_path: Path) -> Iterator[MlflowServer]:
     """``mlflow server`` on a free localhost port, with a sqlite backend and proxied artifacts
     (clients upload over HTTP, as they would to a remote server), in ``tmp_path/server``."""
     root = tmp_path / "server"
     root.mkdir()
-    port = free_port()
     artifacts = root / "artifacts"
-    log = root / "server.log"
     # The job runner (huey consumers for MLflow's server-side jobs) is not needed and costs a
     # few seconds of start-up and eight more processes on a 2-core machine.
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [
-                str(BIN / "mlflow"),
-                "server",
-                "--backend-store-uri",
-                f"sqlite:///{root / 'server.db'}",
-                "--serve-artifacts",
-                "--artifacts-destination",
-                str(artifacts),
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--workers",
-                "1",
-            ],
-            cwd=root,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    url = f"http://127.0.0.1:{port}"
+
+    def command(ports: list[int], log: Path) -> list[str]:
+        return [
+            str(BIN / "mlflow"),
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{root / 'server.db'}",
+            "--serve-artifacts",
+            "--artifacts-destination",
+            str(artifacts),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(ports[0]),
+            "--workers",
+            "1",
+        ]
+
+    def healthy(ports: list[int], log: Path) -> bool:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{ports[0]}/health", timeout=2) as r:
+                return bool(r.status == 200)
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            return False
+
+    proc, (port,) = start_service(
+        "mlflow server", command, healthy, ports=1, cwd=root, env=env, log_dir=root
+    )
     try:
-        deadline = time.monotonic() + STARTUP_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"mlflow server exited with {proc.returncode}:\n{log_tail(log)}")
-            try:
-                with urllib.request.urlopen(f"{url}/health", timeout=2) as response:
-                    if response.status == 200:
-                        break
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"mlflow server not healthy after {STARTUP_S:.0f}s:\n{log_tail(log)}")
-            time.sleep(0.25)
-        yield MlflowServer(url, artifacts)
+        yield MlflowServer(f"http://127.0.0.1:{port}", artifacts)
     finally:
         kill_session(proc)
 
@@ -562,6 +615,11 @@ def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
 # ---------------------------------------------------------------------------------------------
 
 
+#: Ports for the Ray head's worker processes (and this driver): one per process alive at once,
+#: with room for the workers that replace those the crash tests kill.
+RAY_WORKER_PORTS = 24
+
+
 @dataclass(frozen=True)
 class RayHead:
     address: str
@@ -577,47 +635,55 @@ def ray_head() -> Iterator[RayHead]:
     a token of its own and hands it to the head (and so to its workers) and to this process,
     the driver, through ``RAY_AUTH_TOKEN``; nothing outside the test is touched.
     """
+    pytest.importorskip(
+        "ray", reason="Ray is not installed here (the test dependency group brings ray[client])"
+    )
     # Unix socket paths (<temp>/session_<date>_<pid>/sockets/plasma_store) must stay under
     # 108 bytes, so the temp dir is a short one in /tmp rather than pytest's tmp_path.
     temp = Path(tempfile.mkdtemp(prefix="gppo-ray-", dir="/tmp"))
-    port, client_port = free_port(), free_port()
     token = secrets.token_hex(32)
     env = {**os.environ, "RAY_AUTH_TOKEN": token, "RAY_USAGE_STATS_ENABLED": "0"}
-    log = temp / "head.log"
     num_cpus = 2
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [
-                str(BIN / "ray"),
-                "start",
-                "--head",
-                "--block",
-                f"--port={port}",
-                "--node-ip-address=127.0.0.1",
-                f"--ray-client-server-port={client_port}",
-                f"--num-cpus={num_cpus}",
-                "--include-dashboard=false",
-                "--disable-usage-stats",
-                f"--temp-dir={temp}",
-            ],
-            cwd=temp,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+
+    def command(ports: list[int], log: Path) -> list[str]:
+        # Every port the head opens is named: Ray's defaults (6379, 10001, 8265, ...) collide
+        # with any other Ray or service on the machine, and a random one it picks itself may
+        # be one that another test of this run picked too. Workers take ports from the list.
+        gcs, client, node, objects, agent_grpc, agent_http, metrics, runtime_env = ports[:8]
+        return [
+            sys.executable,
+            "-m",
+            "ray.scripts.scripts",
+            "start",
+            "--head",
+            "--block",
+            f"--port={gcs}",
+            "--node-ip-address=127.0.0.1",
+            f"--ray-client-server-port={client}",
+            f"--node-manager-port={node}",
+            f"--object-manager-port={objects}",
+            f"--dashboard-agent-grpc-port={agent_grpc}",
+            f"--dashboard-agent-listen-port={agent_http}",
+            f"--metrics-export-port={metrics}",
+            f"--runtime-env-agent-port={runtime_env}",
+            f"--worker-port-list={','.join(map(str, ports[8:]))}",
+            f"--num-cpus={num_cpus}",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+            f"--temp-dir={temp}",
+        ]
+
+    def started(ports: list[int], log: Path) -> bool:
+        return "Ray runtime started" in log.read_text(errors="replace")
+
+    proc, ports = start_service(
+        "ray start", command, started, ports=8 + RAY_WORKER_PORTS, cwd=temp, env=env, log_dir=temp
+    )
     try:
-        deadline = time.monotonic() + STARTUP_S
-        while "Ray runtime started" not in log.read_text(errors="replace"):
-            if proc.poll() is not None:
-                pytest.fail(f"ray start exited with {proc.returncode}:\n{log_tail(log)}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"Ray head not up after {STARTUP_S:.0f}s:\n{log_tail(log)}")
-            time.sleep(0.25)
         with pytest.MonkeyPatch.context() as patch:
             patch.setenv("RAY_AUTH_TOKEN", token)
             patch.setenv("RAY_USAGE_STATS_ENABLED", "0")
-            yield RayHead(f"127.0.0.1:{port}", num_cpus)
+            yield RayHead(f"127.0.0.1:{ports[0]}", num_cpus)
     finally:
         import ray
 
