@@ -766,3 +766,63 @@ def test_ray_executor_requests_the_resources_the_study_asks_for(
     assert overlap_s <= 0, (
         f"the runs overlapped by {overlap_s:.1f}s, though each asked for all CPUs"
     )
+
+
+def _ray_study_with_a_broken_task(
+    tmp_path: Path, name: str, ray_head: RayHead, monkeypatch: pytest.MonkeyPatch, how: str
+) -> Path:
+    """A two-run Ray study whose task for seed 1 raises (``how="raise"``) or kills its own Ray
+    worker process (``how="die"``) before the run starts; seed 0's task is the real one.
+
+    The task the executor sends is wrapped here, in the driver: Ray pickles the nested
+    function by value, so it reaches the cluster's workers as it is, around the real
+    ``execute_run``.
+    """
+    from gppo.study import executors
+
+    real = executors.execute_run
+
+    def task(run: RunSpec, context: Any, progress: Any = None) -> Any:
+        if run.seed == 1:
+            if how == "die":
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise RuntimeError("the task broke before its run")
+        return real(run, context, progress)
+
+    monkeypatch.setattr(executors, "execute_run", task)
+    monkeypatch.chdir(tmp_path)
+    return ray_study(tmp_path, name, {"kind": "ray", "address": ray_head.address})
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize(
+    ("how", "error"),
+    [
+        ("raise", "RuntimeError: the task broke before its run"),
+        ("die", "WorkerCrashedError"),
+    ],
+)
+def test_a_ray_task_that_raises_or_whose_worker_dies_fails_its_run_only(
+    ray_head: RayHead,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    how: str,
+    error: str,
+) -> None:
+    """The broken task's run is reported FAILED with the reason; the other run finishes; the
+    runner exits 1 with its summary, no traceback, and the study run ends FAILED."""
+    name = f"ray-{how}"
+    study = _ray_study_with_a_broken_task(tmp_path, name, ray_head, monkeypatch, how)
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 1, printed
+    assert "Traceback" not in printed
+    assert "done: 1 finished, 1 failed" in printed, printed
+    (line,) = [x for x in printed.splitlines() if x.strip().startswith("FAILED:")]
+    assert "ppo/Pendulum-v1/nominal/seed=1" in line
+    assert error in line, line
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    parent, cells = study_runs(client, name)
+    assert parent.info.status == "FAILED"
+    runs = {r.info.run_name: r.info.status for group in cells.values() for r in group}
+    assert runs == {"ppo/Pendulum-v1/nominal/seed=0": "FINISHED"}  # seed 1 never started

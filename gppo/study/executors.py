@@ -226,8 +226,11 @@ class RayExecutor:
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
                 for ref in ready:
-                    refs.pop(ref)
-                    outcome = ray.get(ref)
+                    run = refs.pop(ref)
+                    try:
+                        outcome = ray.get(ref)
+                    except ray.exceptions.RayError as error:  # it raised, or its worker died
+                        outcome = _task_failed(run, error)
                     outcomes.append(outcome)
                     events(Event(outcome.name, "ended", outcome=outcome))
                 if not ready:
@@ -237,3 +240,17 @@ class RayExecutor:
                 ray.cancel(ref)
             raise
         return outcomes
+
+
+def _task_failed(run: RunSpec, error: Exception) -> RunOutcome:
+    """The outcome of a Ray task that raised, or whose worker process or node died, instead of
+    returning its run's outcome (``execute_run`` records a run's own errors itself)."""
+    cause = getattr(error, "cause", None)  # RayTaskError: the exception the task raised
+    if isinstance(cause, BaseException):
+        text = f"{type(cause).__name__}: {cause}"
+    else:
+        first = next((line for line in str(error).splitlines() if line.strip()), "")
+        text = f"{type(error).__name__}: {first}"
+    return RunOutcome(
+        run.name, run.config_hash, "FAILED", run_id="", seconds=0.0, error=f"Ray task: {text}"
+    )
