@@ -379,18 +379,36 @@ def test_a_study_tracked_by_an_mlflow_server(
 #: The patch reaches the workers because multiprocessing's spawn start method imports the
 #: parent's main script in each child (as ``__mp_main__``) before it unpickles the task. Each
 #: flush appends a line to FLUSH_LOG, so the test can tell the patch took effect.
+#:
+#: The runs write at the same time by construction, not by luck of the scheduler: each run's
+#: buffer is made once its MLflow run exists, and waits there (a barrier of files in BARRIER)
+#: until every run of the study has got that far. With 4 workers and 4 runs no worker can take
+#: a second run first, so all 4 runs are RUNNING at once and each is written by its own worker.
 CONTENTION_RUNNER = """\
 import os
 import sys
+import time
 
 from gppo.study import cell, tracking
 
 FLUSH_LOG = os.environ["GPPO_TEST_FLUSH_LOG"]
+BARRIER = os.environ["GPPO_TEST_BARRIER"]
+RUNS = int(os.environ["GPPO_TEST_BARRIER_RUNS"])
+BARRIER_S = 150.0
 
 
 class SmallBatches(tracking.MetricBuffer):
-    def __init__(self, store, run_id):
-        super().__init__(store, run_id, max_items=3, max_seconds=3600.0)
+    def __init__(self, store, run_id, **options):
+        super().__init__(store, run_id, max_items=3, max_seconds=3600.0, **options)
+        open(os.path.join(BARRIER, run_id), "w").close()
+        deadline = time.monotonic() + BARRIER_S
+        while len(os.listdir(BARRIER)) < RUNS:
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"only {len(os.listdir(BARRIER))} of {RUNS} runs started within "
+                    f"{BARRIER_S:.0f} s: the workers did not run at once"
+                )
+            time.sleep(0.05)
 
     def flush(self):
         count = len(self.pending)
@@ -407,6 +425,12 @@ if __name__ == "__main__":
 
     sys.exit(main(sys.argv[1:]))
 """
+
+
+#: The limit of the tests that use the four-worker study (it is built in the first of them):
+#: its 4 trainings at once, then 4 more in the test itself, on a 2-core machine that may be
+#: busy with other work.
+FOUR_WORKERS_TIMEOUT_S = 300
 
 
 @dataclass(frozen=True)
@@ -442,13 +466,23 @@ def four_worker_study(tmp_path_factory: pytest.TempPathFactory) -> FourWorkerStu
     runner = root / "contention_runner.py"
     runner.write_text(CONTENTION_RUNNER)
     flush_log = root / "flushes.txt"
+    barrier = root / "barrier"
+    barrier.mkdir()
+    env = {
+        **os.environ,
+        "GPPO_TEST_FLUSH_LOG": str(flush_log),
+        "GPPO_TEST_BARRIER": str(barrier),
+        "GPPO_TEST_BARRIER_RUNS": "4",
+    }
     done = subprocess.run(
         [sys.executable, str(runner), "run", str(study)],
         cwd=root,
-        env={**os.environ, "GPPO_TEST_FLUSH_LOG": str(flush_log)},
+        env=env,
         capture_output=True,
         text=True,
-        timeout=55,  # inside the 60 s per-test limit (tests/conftest.py), so its output shows
+        # 4 spawned workers training at once on however many cores there are; well inside
+        # FOUR_WORKERS_TIMEOUT_S, so that its output shows when it runs over.
+        timeout=FOUR_WORKERS_TIMEOUT_S - 90,
     )
     assert done.returncode == 0, done.stdout + done.stderr
     plan = expand(load_study(study))
@@ -480,18 +514,19 @@ def direct_reports(spec: RunSpec) -> tuple[list[Progress], int]:
     return reports, result.episodes
 
 
+@pytest.mark.timeout(FOUR_WORKERS_TIMEOUT_S)
 def test_four_workers_on_one_sqlite_store_lose_no_metric(
     four_worker_study: FourWorkerStudy,
 ) -> None:
     """Every episode, every progress report and every periodic evaluation is in the store."""
     study = four_worker_study
     assert study.parent.info.status == "FINISHED"
-    # The contention was real: the runs wrote at the same time, in many small batches each
-    # (a worker that finishes its run early may take a second one, hence "at least 3").
+    # The contention was real: the 4 runs were RUNNING at once (the runner's barrier) and each
+    # worker wrote its run in many small batches.
     per_worker = Counter(pid for pid, _ in study.flushes)
-    assert len(per_worker) >= 3, f"flushes by worker process: {per_worker}"
+    assert len(per_worker) == 4, f"flushes by worker process: {per_worker}"
     assert min(per_worker.values()) >= 10, f"flushes by worker process: {per_worker}"
-    assert max_concurrent(study.runs.values()) >= 3
+    assert max_concurrent(study.runs.values()) == 4
     for spec in study.plan.runs:
         run = study.runs[spec.name]
         check_cell_identity(run, spec, study.parent)
@@ -598,6 +633,7 @@ def test_processes_opening_a_new_sqlite_store_together_all_succeed(tmp_path: Pat
     assert len(MlflowClient(uri).search_experiments(filter_string="name = 'race'")) == 1
 
 
+@pytest.mark.timeout(FOUR_WORKERS_TIMEOUT_S)  # it may be the test that builds the study
 def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
     four_worker_study: FourWorkerStudy,
 ) -> None:
