@@ -175,22 +175,54 @@ def _running_cells(db: Path) -> int:
     return int(count)
 
 
+#: Seconds to wait for a condition the runner must meet (a cell running, its processes gone),
+#: well under the interrupted-study test's own limit.
+WAIT_S = 60
+
+
 def _wait_for_running_cell(tmp_path: Path, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + WAIT_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             err = (tmp_path / "runner.stderr").read_text(errors="replace")[-3000:]
             raise AssertionError(f"the runner ended ({proc.returncode}) too early:\n{err}")
         if _running_cells(tmp_path / "out" / "mlflow.db"):
             return
-        time.sleep(0.3)
-    raise AssertionError("no cell started running within 60 s")
+        time.sleep(0.1)
+    raise AssertionError(f"no cell started running within {WAIT_S} s")
 
 
+def _session_members(sid: int) -> list[int]:
+    """The live (not zombie) processes of session ``sid``, from ``/proc/<pid>/stat``."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # the process ended while we looked
+            continue
+        if int(fields[3]) == sid and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+def _wait_until_the_runners_processes_are_gone(sid: int) -> None:
+    """A SIGKILLed runner's workers die with it (PR_SET_PDEATHSIG), but a moment later: wait
+    until no process of the runner's session is left, so none still writes to the store."""
+    deadline = time.monotonic() + WAIT_S
+    while members := _session_members(sid):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the runner's processes {members} still live after {WAIT_S} s")
+        time.sleep(0.05)
+
+
+@pytest.mark.timeout(240)  # waits (up to WAIT_S each), then a full study of 3 cells
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
 def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str) -> None:
-    """kill -9 (or Ctrl-C) mid-study, run again: exactly one FINISHED run per cell."""
-    study = write_study(tmp_path, f"  - {{name: ppo, overrides: {PPO}}}", steps=12000, seeds=3)
+    """kill -9 (or Ctrl-C) mid-study, run again: exactly one FINISHED run per cell.
+
+    The signal is sent as soon as the store shows a cell RUNNING; a cell lasts seconds (4000
+    steps), so it lands mid-cell, with the third cell still queued behind the two workers."""
+    study = write_study(tmp_path, f"  - {{name: ppo, overrides: {PPO}}}", steps=4000, seeds=3)
     proc = _start_runner(study)
     try:
         _wait_for_running_cell(tmp_path, proc)
@@ -198,7 +230,8 @@ def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str
             os.kill(proc.pid, signal.SIGKILL)  # the runner only: its workers die with it
         else:
             os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
-        code = proc.wait(timeout=60)
+        code = proc.wait(timeout=WAIT_S)
+        _wait_until_the_runners_processes_are_gone(proc.pid)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -207,7 +240,6 @@ def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str
         statuses = {r.info.status for r in cell_runs(tmp_path)}
         assert "RUNNING" not in statuses  # interrupted cells were marked KILLED
         assert "KILLED" in statuses
-    time.sleep(0.5)  # let orphaned workers of a SIGKILLed runner die
     assert main(["run", str(study)]) == 0
     runs = cell_runs(tmp_path)
     assert len(runs) == 3
