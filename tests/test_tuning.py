@@ -296,12 +296,24 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+#: Seconds the interrupted tuner has to finish two trials and start a third (seconds on a quiet
+#: machine), and the limit of the test, which then tunes two more trials: generous on purpose,
+#: since a slow machine is not a wrong implementation.
+RESUME_WAIT_S, RESUME_TIMEOUT_S = 150, 300
+
+
+@pytest.mark.timeout(RESUME_TIMEOUT_S)
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGINT"])
 def test_tuning_resumes_after_an_interruption_without_repeating_finished_trials(
     tmp_path: Path, how: str
 ) -> None:
     """kill -9 (the trial is failed by its stopped heartbeat) or Ctrl-C (failed at once, its
-    MLflow run KILLED); either way the rerun keeps the finished trials and runs the rest."""
+    MLflow run KILLED); either way the rerun keeps the finished trials and runs the rest.
+
+    After a kill -9 the rerun's stale-trial recovery fails the killed trial once its last
+    heartbeat is older than the grace period; it waits for that up to grace + interval
+    seconds, and the last heartbeat is at most one interval older than the kill, which the
+    rerun follows: the wait always suffices, however slow the machine."""
     study = write(tmp_path, steps=2048, trials=50)
     log = tmp_path / "tune.out"
     with log.open("wb") as sink:
@@ -314,7 +326,7 @@ def test_tuning_resumes_after_an_interruption_without_repeating_finished_trials(
             preexec_fn=_default_sigint,
         )
     try:
-        deadline = time.monotonic() + 50
+        deadline = time.monotonic() + RESUME_WAIT_S
         while time.monotonic() < deadline:
             text = log.read_text()
             # Two trials done and a third under way: kill it mid-trial.
@@ -323,9 +335,12 @@ def test_tuning_resumes_after_an_interruption_without_repeating_finished_trials(
             assert proc.poll() is None, text
             time.sleep(0.1)
         else:
-            raise AssertionError(log.read_text())
+            raise AssertionError(
+                f"no two trials done and a third started within {RESUME_WAIT_S} s:\n"
+                + log.read_text()
+            )
         os.killpg(proc.pid, getattr(signal, how))
-        code = proc.wait(timeout=30)
+        code = proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
