@@ -1,0 +1,125 @@
+"""Run the tests that used to fail on a busy machine N times in a row, under load, and count.
+
+Each round runs the selected tests in a fresh ``pytest`` process while two other processes
+spin in a Python busy loop (one per core of a 2-core machine, ``--load`` to change), so that
+every test meets a machine busier than a quiet CI runner. The tests are the ones whose
+outcome used to depend on the scheduler rather than on the code: waits on other processes,
+deadlines equal to the test's limit, free ports picked before the service binds them, wall
+times asserted. A line per round, then per test how many rounds it passed:
+
+    python benchmarks/flaky_check.py [--rounds 20] [--load 2] [--tests ID ...] [--out FILE]
+
+Run it from the repository root, in the test environment (pytest-timeout; Ray for the Ray
+tests, which skip without it). ``--out`` also writes the counts as JSON after every round, so
+an interrupted check keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections import Counter
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: The formerly flaky tests (pytest node ids, relative to the repository root).
+FLAKY = (
+    "tests/test_study_services.py::test_four_workers_on_one_sqlite_store_lose_no_metric",
+    "tests/test_study_services.py::test_a_study_tracked_by_an_mlflow_server",
+    "tests/test_study_services.py::test_a_study_on_a_ray_cluster",
+    "tests/test_study_runner.py::test_an_interrupted_study_completes_on_the_next_run",
+    "tests/test_tuning.py::"
+    "test_tuning_resumes_after_an_interruption_without_repeating_finished_trials",
+    "tests/test_results.py::test_the_synthetic_store_holds_one_finished_run_per_cell",
+)
+
+BUSY_LOOP = "while True:\n    pass\n"
+
+
+def outcomes(junit: Path) -> dict[str, str]:
+    """``test id -> passed | failed | error | skipped`` from a pytest JUnit XML report."""
+    out = {}
+    for case in ET.parse(junit).getroot().iter("testcase"):
+        path = case.get("classname", "").replace(".", "/")
+        name = f"{path}.py::{case.get('name')}"
+        kinds = {child.tag for child in case}
+        if "skipped" in kinds:
+            out[name] = "skipped"
+        elif "error" in kinds:
+            out[name] = "error"
+        elif "failure" in kinds:
+            out[name] = "failed"
+        else:
+            out[name] = "passed"
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--load", type=int, default=2, help="busy-loop processes (default 2)")
+    parser.add_argument("--tests", nargs="+", default=list(FLAKY), metavar="ID")
+    parser.add_argument("--out", type=Path, help="also write the counts here (JSON)")
+    args = parser.parse_args()
+
+    spinners = [
+        subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(max(args.load, 0))
+    ]
+    passes: Counter[str] = Counter()
+    seen: Counter[str] = Counter()
+    log: list[dict[str, object]] = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for round_ in range(1, args.rounds + 1):
+                junit = Path(tmp) / f"round{round_}.xml"
+                started = time.monotonic()
+                subprocess.run(
+                    [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                     f"--junitxml={junit}", *args.tests],
+                    cwd=REPO,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    check=False,
+                )  # fmt: skip
+                seconds = time.monotonic() - started
+                result = outcomes(junit) if junit.exists() else {}
+                for name, outcome in result.items():
+                    seen[name] += outcome != "skipped"
+                    passes[name] += outcome == "passed"
+                bad = {n: o for n, o in result.items() if o not in ("passed", "skipped")}
+                print(
+                    f"round {round_}/{args.rounds}: {len(result) - len(bad)} of {len(result)} "
+                    f"passed or skipped in {seconds:.0f} s"
+                    + (f"; not passed: {bad}" if bad else ""),
+                    flush=True,
+                )
+                log.append({"round": round_, "seconds": round(seconds, 1), "outcomes": result})
+                if args.out:
+                    args.out.write_text(
+                        json.dumps(
+                            {"load": args.load, "cpus": os.cpu_count(), "rounds": log},
+                            indent=1,
+                        )
+                    )
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
+    print(f"\n{len(log)} rounds under {args.load} busy-loop processes on {os.cpu_count()} CPUs:")
+    for name in sorted(seen | passes):
+        print(f"  {passes[name]:3d}/{seen[name]:<3d} passed  {name}")
+    skipped = sorted({n for r in log for n, o in r["outcomes"].items() if o == "skipped"})  # type: ignore[attr-defined]
+    for name in skipped:
+        print(f"  skipped (not counted): {name}")
+    return 0 if all(passes[n] == seen[n] for n in seen) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
