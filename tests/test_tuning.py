@@ -1,4 +1,4 @@
-"""Tuning with Optuna (issue 5), end to end on a real Optuna sqlite storage and a real MLflow
+"""Tuning with Optuna, end to end on a real Optuna sqlite storage and a real MLflow
 store: errors before any trial, every trial recorded in both, resume after ``kill -9``,
 pruning, export and include, and same seed -> same suggestions. Budgets are tiny."""
 
