@@ -13,7 +13,6 @@ import io
 import json
 import math
 import shutil
-import time
 from collections.abc import Collection, Sequence
 from pathlib import Path
 
@@ -190,6 +189,15 @@ def test_final_means_match_the_per_episode_returns(synthetic: Path) -> None:
         pooled.agg(["mean", "std"]).rename(columns={"std": "sample_std"})
     )
     np.testing.assert_allclose(merged["return_mean"], merged["mean"], rtol=1e-12)
+    # return_std is the population std over a cell's episodes (ddof 0, as the engine's
+    # evaluation computes it), not pandas' sample std: with n episodes the two differ by
+    # sqrt((n - 1) / n).
+    n = pooled.count().reindex(merged.index)
+    population_std = merged["sample_std"] * np.sqrt((n - 1) / n)
+    np.testing.assert_allclose(merged["return_std"], population_std, rtol=1e-12)
+    by_hand = pooled.apply(lambda r: float(np.sqrt(np.mean((r - r.mean()) ** 2))))
+    np.testing.assert_allclose(merged["return_std"], by_hand.reindex(merged.index), rtol=1e-12)
+    assert (merged["return_std"] > 0).all()
 
 
 def test_runs_of_an_older_config_and_unfinished_attempts_are_not_used(tmp_path: Path) -> None:
@@ -262,8 +270,13 @@ def test_resolve_store(synthetic: Path, tmp_path: Path) -> None:
         resolve_store(spec, str(tmp_path / "nowhere"))
 
 
-def test_building_the_synthetic_store_is_quick(tmp_path: Path) -> None:
-    """The report tests rely on it: a dozen runs in a few seconds."""
-    started = time.perf_counter()
-    write_synthetic_study(tmp_path, seeds=6)
-    assert time.perf_counter() - started < 20
+def test_the_synthetic_store_holds_one_finished_run_per_cell(tmp_path: Path) -> None:
+    """A dozen runs, each read back as its cell's one FINISHED run (how long building takes is
+    not a test's business: benchmarks/report_speed.py builds larger stores)."""
+    path = write_synthetic_study(tmp_path, seeds=6)
+    spec = load_study(path)
+    frames = load_results(spec, expand(spec))
+    assert len(frames.cells) == 12
+    assert set(frames.cells["status"]) == {"FINISHED"}
+    assert frames.cells["run_id"].str.len().gt(0).all()
+    assert frames.problems == ()

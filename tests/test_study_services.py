@@ -1,7 +1,5 @@
 """The study runner against real services: an MLflow tracking server, four local workers on one
-sqlite store, and a local Ray head (issue 4: "Both are tested for real", "a test runs a study
-against a real ``mlflow server`` started on localhost", "a test with 4 workers checks the
-counts").
+sqlite store, and a local Ray head.
 
 Nothing is mocked. Each service is started by a fixture in its own session (``setsid``) and torn
 down by killing that session's processes only, so a Ray cluster or MLflow server that someone
@@ -26,7 +24,7 @@ import time
 import urllib.error
 import urllib.request
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,11 +68,29 @@ STARTUP_S = 45.0
 # ---------------------------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    """A TCP port that is free on 127.0.0.1 right now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+#: Attempts at starting a service: a port picked free may be taken by another process before
+#: the service binds it (the OS cannot hand a port to a child process that binds it itself).
+START_ATTEMPTS = 3
+
+
+def free_ports(count: int) -> list[int]:
+    """``count`` distinct TCP ports that are free on 127.0.0.1 right now (the OS picks them,
+    all bound at once so that none is picked twice). Another process may still take one
+    before the service binds it: callers retry a start that fails on a taken port."""
+    with contextlib.ExitStack() as stack:
+        socks = [stack.enter_context(socket.socket()) for _ in range(count)]
+        for sock in socks:
+            sock.bind(("127.0.0.1", 0))
+        return [int(sock.getsockname()[1]) for sock in socks]
+
+
+def port_taken(log: Path) -> bool:
+    """Whether a service's log says it could not bind its port."""
+    text = log.read_text(errors="replace").lower()
+    return any(
+        needle in text
+        for needle in ("address already in use", "failed to bind", "port is already in use")
+    )
 
 
 def kill_session(leader: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:
@@ -208,57 +224,94 @@ class MlflowServer:
     artifacts: Path
 
 
+def start_service(
+    name: str,
+    command: Callable[[list[int], Path], list[str]],
+    ready: Callable[[list[int], Path], bool],
+    *,
+    ports: int,
+    cwd: Path,
+    env: Mapping[str, str],
+    log_dir: Path,
+) -> tuple[subprocess.Popen[bytes], list[int]]:
+    """Start ``command(ports, log)`` in a session of its own, output to ``log``, and wait until
+    ``ready(ports, log)``; return the process and its ports.
+
+    ``ports`` free ports are picked for each attempt. A start that ends because one of them was
+    taken meanwhile is retried on new ones (:data:`START_ATTEMPTS` in all); any other early
+    end, or no readiness within :data:`STARTUP_S`, fails the test with the service's log.
+    """
+    for attempt in range(1, START_ATTEMPTS + 1):
+        picked = free_ports(ports)
+        log = log_dir / f"{name}-{attempt}.log"
+        with log.open("wb") as out:
+            proc = subprocess.Popen(
+                command(picked, log),
+                cwd=cwd,
+                env=dict(env),
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        try:
+            deadline = time.monotonic() + STARTUP_S
+            while not ready(picked, log):
+                if proc.poll() is not None:
+                    break
+                if time.monotonic() > deadline:
+                    pytest.fail(f"{name} not up after {STARTUP_S:.0f}s:\n{log_tail(log)}")
+                time.sleep(0.25)
+            else:
+                return proc, picked
+        except BaseException:
+            kill_session(proc)
+            raise
+        kill_session(proc)
+        if not port_taken(log):
+            pytest.fail(f"{name} exited with {proc.returncode}:\n{log_tail(log)}")
+    pytest.fail(f"{name}: its ports were taken {START_ATTEMPTS} times in a row:\n{log_tail(log)}")
+
+
 @pytest.fixture
 def mlflow_server(tmp_path: Path) -> Iterator[MlflowServer]:
     """``mlflow server`` on a free localhost port, with a sqlite backend and proxied artifacts
     (clients upload over HTTP, as they would to a remote server), in ``tmp_path/server``."""
     root = tmp_path / "server"
     root.mkdir()
-    port = free_port()
     artifacts = root / "artifacts"
-    log = root / "server.log"
     # The job runner (huey consumers for MLflow's server-side jobs) is not needed and costs a
     # few seconds of start-up and eight more processes on a 2-core machine.
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [
-                str(BIN / "mlflow"),
-                "server",
-                "--backend-store-uri",
-                f"sqlite:///{root / 'server.db'}",
-                "--serve-artifacts",
-                "--artifacts-destination",
-                str(artifacts),
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--workers",
-                "1",
-            ],
-            cwd=root,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    url = f"http://127.0.0.1:{port}"
+
+    def command(ports: list[int], log: Path) -> list[str]:
+        return [
+            str(BIN / "mlflow"),
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{root / 'server.db'}",
+            "--serve-artifacts",
+            "--artifacts-destination",
+            str(artifacts),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(ports[0]),
+            "--workers",
+            "1",
+        ]
+
+    def healthy(ports: list[int], log: Path) -> bool:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{ports[0]}/health", timeout=2) as r:
+                return bool(r.status == 200)
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            return False
+
+    proc, (port,) = start_service(
+        "mlflow server", command, healthy, ports=1, cwd=root, env=env, log_dir=root
+    )
     try:
-        deadline = time.monotonic() + STARTUP_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"mlflow server exited with {proc.returncode}:\n{log_tail(log)}")
-            try:
-                with urllib.request.urlopen(f"{url}/health", timeout=2) as response:
-                    if response.status == 200:
-                        break
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"mlflow server not healthy after {STARTUP_S:.0f}s:\n{log_tail(log)}")
-            time.sleep(0.25)
-        yield MlflowServer(url, artifacts)
+        yield MlflowServer(f"http://127.0.0.1:{port}", artifacts)
     finally:
         kill_session(proc)
 
@@ -326,18 +379,36 @@ def test_a_study_tracked_by_an_mlflow_server(
 #: The patch reaches the workers because multiprocessing's spawn start method imports the
 #: parent's main script in each child (as ``__mp_main__``) before it unpickles the task. Each
 #: flush appends a line to FLUSH_LOG, so the test can tell the patch took effect.
+#:
+#: The runs write at the same time by construction, not by luck of the scheduler: each run's
+#: buffer is made once its MLflow run exists, and waits there (a barrier of files in BARRIER)
+#: until every run of the study has got that far. With 4 workers and 4 runs no worker can take
+#: a second run first, so all 4 runs are RUNNING at once and each is written by its own worker.
 CONTENTION_RUNNER = """\
 import os
 import sys
+import time
 
 from gppo.study import cell, tracking
 
 FLUSH_LOG = os.environ["GPPO_TEST_FLUSH_LOG"]
+BARRIER = os.environ["GPPO_TEST_BARRIER"]
+RUNS = int(os.environ["GPPO_TEST_BARRIER_RUNS"])
+BARRIER_S = 150.0
 
 
 class SmallBatches(tracking.MetricBuffer):
-    def __init__(self, store, run_id):
-        super().__init__(store, run_id, max_items=3, max_seconds=3600.0)
+    def __init__(self, store, run_id, **options):
+        super().__init__(store, run_id, max_items=3, max_seconds=3600.0, **options)
+        open(os.path.join(BARRIER, run_id), "w").close()
+        deadline = time.monotonic() + BARRIER_S
+        while len(os.listdir(BARRIER)) < RUNS:
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"only {len(os.listdir(BARRIER))} of {RUNS} runs started within "
+                    f"{BARRIER_S:.0f} s: the workers did not run at once"
+                )
+            time.sleep(0.05)
 
     def flush(self):
         count = len(self.pending)
@@ -354,6 +425,12 @@ if __name__ == "__main__":
 
     sys.exit(main(sys.argv[1:]))
 """
+
+
+#: The limit of the tests that use the four-worker study (it is built in the first of them):
+#: its 4 trainings at once, then 4 more in the test itself, on a 2-core machine that may be
+#: busy with other work.
+FOUR_WORKERS_TIMEOUT_S = 300
 
 
 @dataclass(frozen=True)
@@ -389,13 +466,23 @@ def four_worker_study(tmp_path_factory: pytest.TempPathFactory) -> FourWorkerStu
     runner = root / "contention_runner.py"
     runner.write_text(CONTENTION_RUNNER)
     flush_log = root / "flushes.txt"
+    barrier = root / "barrier"
+    barrier.mkdir()
+    env = {
+        **os.environ,
+        "GPPO_TEST_FLUSH_LOG": str(flush_log),
+        "GPPO_TEST_BARRIER": str(barrier),
+        "GPPO_TEST_BARRIER_RUNS": "4",
+    }
     done = subprocess.run(
         [sys.executable, str(runner), "run", str(study)],
         cwd=root,
-        env={**os.environ, "GPPO_TEST_FLUSH_LOG": str(flush_log)},
+        env=env,
         capture_output=True,
         text=True,
-        timeout=55,  # inside the 60 s per-test limit (tests/conftest.py), so its output shows
+        # 4 spawned workers training at once on however many cores there are; well inside
+        # FOUR_WORKERS_TIMEOUT_S, so that its output shows when it runs over.
+        timeout=FOUR_WORKERS_TIMEOUT_S - 90,
     )
     assert done.returncode == 0, done.stdout + done.stderr
     plan = expand(load_study(study))
@@ -427,18 +514,19 @@ def direct_reports(spec: RunSpec) -> tuple[list[Progress], int]:
     return reports, result.episodes
 
 
+@pytest.mark.timeout(FOUR_WORKERS_TIMEOUT_S)
 def test_four_workers_on_one_sqlite_store_lose_no_metric(
     four_worker_study: FourWorkerStudy,
 ) -> None:
     """Every episode, every progress report and every periodic evaluation is in the store."""
     study = four_worker_study
     assert study.parent.info.status == "FINISHED"
-    # The contention was real: the runs wrote at the same time, in many small batches each
-    # (a worker that finishes its run early may take a second one, hence "at least 3").
+    # The contention was real: the 4 runs were RUNNING at once (the runner's barrier) and each
+    # worker wrote its run in many small batches.
     per_worker = Counter(pid for pid, _ in study.flushes)
-    assert len(per_worker) >= 3, f"flushes by worker process: {per_worker}"
+    assert len(per_worker) == 4, f"flushes by worker process: {per_worker}"
     assert min(per_worker.values()) >= 10, f"flushes by worker process: {per_worker}"
-    assert max_concurrent(study.runs.values()) >= 3
+    assert max_concurrent(study.runs.values()) == 4
     for spec in study.plan.runs:
         run = study.runs[spec.name]
         check_cell_identity(run, spec, study.parent)
@@ -545,6 +633,7 @@ def test_processes_opening_a_new_sqlite_store_together_all_succeed(tmp_path: Pat
     assert len(MlflowClient(uri).search_experiments(filter_string="name = 'race'")) == 1
 
 
+@pytest.mark.timeout(FOUR_WORKERS_TIMEOUT_S)  # it may be the test that builds the study
 def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
     four_worker_study: FourWorkerStudy,
 ) -> None:
@@ -562,6 +651,11 @@ def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
 # ---------------------------------------------------------------------------------------------
 
 
+#: Ports for the Ray head's worker processes (and this driver): one per process alive at once,
+#: with room for the workers that replace those the crash tests kill.
+RAY_WORKER_PORTS = 24
+
+
 @dataclass(frozen=True)
 class RayHead:
     address: str
@@ -577,47 +671,55 @@ def ray_head() -> Iterator[RayHead]:
     a token of its own and hands it to the head (and so to its workers) and to this process,
     the driver, through ``RAY_AUTH_TOKEN``; nothing outside the test is touched.
     """
+    pytest.importorskip(
+        "ray", reason="Ray is not installed here (the test dependency group brings ray[client])"
+    )
     # Unix socket paths (<temp>/session_<date>_<pid>/sockets/plasma_store) must stay under
     # 108 bytes, so the temp dir is a short one in /tmp rather than pytest's tmp_path.
     temp = Path(tempfile.mkdtemp(prefix="gppo-ray-", dir="/tmp"))
-    port, client_port = free_port(), free_port()
     token = secrets.token_hex(32)
     env = {**os.environ, "RAY_AUTH_TOKEN": token, "RAY_USAGE_STATS_ENABLED": "0"}
-    log = temp / "head.log"
     num_cpus = 2
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [
-                str(BIN / "ray"),
-                "start",
-                "--head",
-                "--block",
-                f"--port={port}",
-                "--node-ip-address=127.0.0.1",
-                f"--ray-client-server-port={client_port}",
-                f"--num-cpus={num_cpus}",
-                "--include-dashboard=false",
-                "--disable-usage-stats",
-                f"--temp-dir={temp}",
-            ],
-            cwd=temp,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
+
+    def command(ports: list[int], log: Path) -> list[str]:
+        # Every port the head opens is named: Ray's defaults (6379, 10001, 8265, ...) collide
+        # with any other Ray or service on the machine, and a random one it picks itself may
+        # be one that another test of this run picked too. Workers take ports from the list.
+        gcs, client, node, objects, agent_grpc, agent_http, metrics, runtime_env = ports[:8]
+        return [
+            sys.executable,
+            "-m",
+            "ray.scripts.scripts",
+            "start",
+            "--head",
+            "--block",
+            f"--port={gcs}",
+            "--node-ip-address=127.0.0.1",
+            f"--ray-client-server-port={client}",
+            f"--node-manager-port={node}",
+            f"--object-manager-port={objects}",
+            f"--dashboard-agent-grpc-port={agent_grpc}",
+            f"--dashboard-agent-listen-port={agent_http}",
+            f"--metrics-export-port={metrics}",
+            f"--runtime-env-agent-port={runtime_env}",
+            f"--worker-port-list={','.join(map(str, ports[8:]))}",
+            f"--num-cpus={num_cpus}",
+            "--include-dashboard=false",
+            "--disable-usage-stats",
+            f"--temp-dir={temp}",
+        ]
+
+    def started(ports: list[int], log: Path) -> bool:
+        return "Ray runtime started" in log.read_text(errors="replace")
+
+    proc, ports = start_service(
+        "ray start", command, started, ports=8 + RAY_WORKER_PORTS, cwd=temp, env=env, log_dir=temp
+    )
     try:
-        deadline = time.monotonic() + STARTUP_S
-        while "Ray runtime started" not in log.read_text(errors="replace"):
-            if proc.poll() is not None:
-                pytest.fail(f"ray start exited with {proc.returncode}:\n{log_tail(log)}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"Ray head not up after {STARTUP_S:.0f}s:\n{log_tail(log)}")
-            time.sleep(0.25)
         with pytest.MonkeyPatch.context() as patch:
             patch.setenv("RAY_AUTH_TOKEN", token)
             patch.setenv("RAY_USAGE_STATS_ENABLED", "0")
-            yield RayHead(f"127.0.0.1:{port}", num_cpus)
+            yield RayHead(f"127.0.0.1:{ports[0]}", num_cpus)
     finally:
         import ray
 
@@ -700,3 +802,63 @@ def test_ray_executor_requests_the_resources_the_study_asks_for(
     assert overlap_s <= 0, (
         f"the runs overlapped by {overlap_s:.1f}s, though each asked for all CPUs"
     )
+
+
+def _ray_study_with_a_broken_task(
+    tmp_path: Path, name: str, ray_head: RayHead, monkeypatch: pytest.MonkeyPatch, how: str
+) -> Path:
+    """A two-run Ray study whose task for seed 1 raises (``how="raise"``) or kills its own Ray
+    worker process (``how="die"``) before the run starts; seed 0's task is the real one.
+
+    The task the executor sends is wrapped here, in the driver: Ray pickles the nested
+    function by value, so it reaches the cluster's workers as it is, around the real
+    ``execute_run``.
+    """
+    from gppo.study import executors
+
+    real = executors.execute_run
+
+    def task(run: RunSpec, context: Any, progress: Any = None) -> Any:
+        if run.seed == 1:
+            if how == "die":
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise RuntimeError("the task broke before its run")
+        return real(run, context, progress)
+
+    monkeypatch.setattr(executors, "execute_run", task)
+    monkeypatch.chdir(tmp_path)
+    return ray_study(tmp_path, name, {"kind": "ray", "address": ray_head.address})
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize(
+    ("how", "error"),
+    [
+        ("raise", "RuntimeError: the task broke before its run"),
+        ("die", "WorkerCrashedError"),
+    ],
+)
+def test_a_ray_task_that_raises_or_whose_worker_dies_fails_its_run_only(
+    ray_head: RayHead,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    how: str,
+    error: str,
+) -> None:
+    """The broken task's run is reported FAILED with the reason; the other run finishes; the
+    runner exits 1 with its summary, no traceback, and the study run ends FAILED."""
+    name = f"ray-{how}"
+    study = _ray_study_with_a_broken_task(tmp_path, name, ray_head, monkeypatch, how)
+    code, printed = run_cli(["run", str(study)], capsys)
+    assert code == 1, printed
+    assert "Traceback" not in printed
+    assert "done: 1 finished, 1 failed" in printed, printed
+    (line,) = [x for x in printed.splitlines() if x.strip().startswith("FAILED:")]
+    assert "ppo/Pendulum-v1/nominal/seed=1" in line
+    assert error in line, line
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    parent, cells = study_runs(client, name)
+    assert parent.info.status == "FAILED"
+    runs = {r.info.run_name: r.info.status for group in cells.values() for r in group}
+    assert runs == {"ppo/Pendulum-v1/nominal/seed=0": "FINISHED"}  # seed 1 never started
