@@ -15,35 +15,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
 from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.registry import get_algorithm
 from gppo.algorithms.result import TrainResult
+from gppo.algorithms.training_state import arrays_to_tensors, tensors_to_arrays
 from gppo.envs.make import EnvSpec
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.envs.perturbations import parse_perturbation
 
 FORMAT_VERSION = 1
-
-
-def _to_tensors(state: Any) -> Any:
-    """NumPy arrays -> tensors, recursively, so that ``weights_only`` loading accepts them."""
-    if isinstance(state, np.ndarray | np.generic):
-        return torch.from_numpy(np.array(state))
-    if isinstance(state, dict):
-        return {k: _to_tensors(v) for k, v in state.items()}
-    return state
-
-
-def _to_numpy(state: Any) -> Any:
-    if isinstance(state, torch.Tensor):
-        return state.numpy()
-    if isinstance(state, dict):
-        return {k: _to_numpy(v) for k, v in state.items()}
-    return state
 
 
 def save_checkpoint(
@@ -67,8 +50,8 @@ def save_checkpoint(
         "action_high": torch.from_numpy(agent.scaler.high.copy()),
         "modules": {name: m.state_dict() for name, m in result.modules.items()},
         "optimizers": {name: o.state_dict() for name, o in result.optimizers.items()},
-        "normalizer": _to_tensors(agent.normalizer.state_dict()),
-        "extra_state": _to_tensors(result.extra_state),
+        "normalizer": arrays_to_tensors(agent.normalizer.state_dict()),
+        "extra_state": arrays_to_tensors(result.extra_state),
         "env_steps": result.env_steps,
         "episodes": result.episodes,
     }
@@ -141,7 +124,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         module.load_state_dict(payload["modules"][name])
         module.to(device).eval()
     normalizer = ObservationNormalizer(int(payload["obs_dim"]))
-    normalizer.load_state_dict(_to_numpy(payload["normalizer"]))
+    normalizer.load_state_dict(tensors_to_arrays(payload["normalizer"]))
     scaler = ActionScaler(low, payload["action_high"].cpu().numpy())
     env_state = payload["env"]
     env = EnvSpec(
@@ -159,7 +142,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> Checkpoint:
         agent=agent,
         modules=modules,
         optimizer_states=payload["optimizers"],
-        extra_state=_to_numpy(payload["extra_state"]),
+        extra_state=tensors_to_arrays(payload["extra_state"]),
         env_steps=int(payload["env_steps"]),
         episodes=int(payload["episodes"]),
     )

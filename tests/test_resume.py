@@ -95,9 +95,15 @@ def test_a_run_killed_after_a_checkpoint_and_resumed_equals_the_uninterrupted_ru
     ours, ref = torch.load(killed / "final.pt"), torch.load(full / "final.pt")
     assert ours["env_steps"] == ref["env_steps"]
     assert ours["returns"] == ref["returns"]
-    for name, params in ref["modules"].items():
+    _assert_same_weights(ours["modules"], ref["modules"])
+
+
+def _assert_same_weights(ours: dict[str, Any], ref: dict[str, Any]) -> None:
+    """Every tensor of every module's state dict equal, bit for bit."""
+    assert ours.keys() == ref.keys()
+    for name, params in ref.items():
         for key, tensor in params.items():
-            assert torch.equal(ours["modules"][name][key], tensor), f"{name}.{key}"
+            assert torch.equal(ours[name][key], tensor), f"{name}.{key}"
 
 
 def _tiny_ppo(env_id: str = "InvertedPendulum-v5", **kwargs: Any) -> tuple[Any, Any]:
@@ -271,11 +277,10 @@ def test_train_killed_then_resumed_writes_what_an_uninterrupted_train_writes(
     for name in ("evaluation.csv", "training_episodes.csv", "run.json"):
         assert (killed / name).read_text() == (full / name).read_text(), name
     assert not state.exists()  # finished: the final checkpoint is the result
-    ours = torch.load(killed / "checkpoint.pt", weights_only=True)["modules"]
-    ref = torch.load(full / "checkpoint.pt", weights_only=True)["modules"]
-    for name, params in ref.items():
-        for key, tensor in params.items():
-            assert torch.equal(ours[name][key], tensor), f"{name}.{key}"
+    _assert_same_weights(
+        torch.load(killed / "checkpoint.pt", weights_only=True)["modules"],
+        torch.load(full / "checkpoint.pt", weights_only=True)["modules"],
+    )
 
 
 def test_resume_refuses_a_folder_without_a_train_run(tmp_path: Path) -> None:
