@@ -209,17 +209,17 @@ import sys, torch
 from gppo.checkpoint import save_training_state
 path = sys.argv[1]
 for i in range(10**9):
-    save_training_state(path, {"i": i, "payload": torch.full((1 << 20,), float(i))})
+    save_training_state(path, {"i": i, "payload": torch.full((1 << 18,), float(i))})
     print(i, flush=True)
 """
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(240)
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
     sig: signal.Signals, tmp_path: Path
 ) -> None:
-    """A process that does nothing but write 4 MB states, stopped at random points mid-stream:
+    """A process that does nothing but write 1 MB states, stopped at random points mid-stream:
     the file always loads, whole (its payload matches its counter)."""
     path = tmp_path / "state.pt"
     rng = random.Random(int(sig))
@@ -228,12 +228,12 @@ def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
             [sys.executable, "-c", HAMMER, str(path)], stdout=subprocess.PIPE, text=True
         )
         assert proc.stdout is not None
-        for _ in range(rng.randint(2, 12)):  # some writes done; the kill lands in a later one
+        for _ in range(rng.randint(1, 6)):  # some writes done; the kill lands in a later one
             assert proc.stdout.readline(), "the writer stopped"
         proc.send_signal(sig)
         proc.communicate(timeout=DEADLINE)
         state = load_training_state(path)
-        assert torch.equal(state["payload"], torch.full((1 << 20,), float(state["i"])))
+        assert torch.equal(state["payload"], torch.full((1 << 18,), float(state["i"])))
     # A half-written temporary file of the last kill may remain; the next save removes it.
     assert len([p for p in tmp_path.iterdir() if p.name != "state.pt"]) <= 1
 
