@@ -204,6 +204,12 @@ def test_async_vector_envs_cannot_be_checkpointed() -> None:
         )
 
 
+def _default_sigint() -> None:
+    # A process started in the background (nohup, CI) inherits SIGINT ignored, and Python then
+    # never raises KeyboardInterrupt; Ctrl-C reaches a foreground process: restore it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 HAMMER = """
 import sys, torch
 from gppo.checkpoint import save_training_state
@@ -225,13 +231,21 @@ def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
     rng = random.Random(int(sig))
     for _ in range(3):
         proc = subprocess.Popen(
-            [sys.executable, "-c", HAMMER, str(path)], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", HAMMER, str(path)],
+            stdout=subprocess.PIPE,
+            text=True,
+            preexec_fn=_default_sigint,
         )
         assert proc.stdout is not None
-        for _ in range(rng.randint(1, 6)):  # some writes done; the kill lands in a later one
-            assert proc.stdout.readline(), "the writer stopped"
-        proc.send_signal(sig)
-        proc.communicate(timeout=DEADLINE)
+        try:
+            for _ in range(rng.randint(1, 6)):  # some writes done; the kill lands in a later one
+                assert proc.stdout.readline(), "the writer stopped"
+            proc.send_signal(sig)
+            proc.communicate(timeout=DEADLINE)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
         state = load_training_state(path)
         assert torch.equal(state["payload"], torch.full((1 << 18,), float(state["i"])))
     # A half-written temporary file of the last kill may remain; the next save removes it.
