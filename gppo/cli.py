@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import os
+import signal
 import sys
 import time
 from collections import deque
@@ -640,6 +641,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         err.print(f"gppo-study: training failed: {error}")
         return 1
     except KeyboardInterrupt:
+        # A second Ctrl-C while the interpreter shuts down would turn the exit into a death by
+        # SIGINT instead of code 130: the first one has been heard.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         err.print("gppo-study: interrupted")
         return 130
 

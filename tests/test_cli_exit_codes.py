@@ -89,8 +89,11 @@ def test_ctrl_c_during_training_exits_130(tmp_path: Path) -> None:
     argv += ["--num-envs", "2", "--set", "rollout_steps=64", "--out", str(out)]
     proc = start(argv, tmp_path)
     try:
+        # The header line comes before training; a progress line means training is under way.
         wait_for(
-            lambda: (tmp_path / "stdout").stat().st_size > 0, "a progress line on stdout", proc
+            lambda: len((tmp_path / "stdout").read_text().splitlines()) >= 2,
+            "a progress line on stdout",
+            proc,
         )
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
         code = proc.wait(timeout=WAIT_S)
