@@ -74,6 +74,19 @@ class KLStop:
         """A minibatch exceeded the limit (``minibatch`` rule): nothing trains any more."""
         self.policy_active, self.ended = False, True
 
+    def metrics(self, epochs: int, minibatches: int, policy_minibatches: int) -> dict[str, float]:
+        """An update's step counts as metrics: ``epochs`` and ``minibatches`` the update took
+        (value side), their policy counterparts, and ``rollout_kl`` when it was measured."""
+        out = {
+            "epochs": float(epochs),
+            "policy_epochs": float(self.policy_epochs),
+            "minibatches": float(minibatches),
+            "policy_minibatches": float(policy_minibatches),
+        }
+        if self.rollout_kl == self.rollout_kl:  # measured (not NaN)
+            out["rollout_kl"] = self.rollout_kl
+        return out
+
     def end_epoch(self, measure_rollout_kl: Callable[[], float]) -> None:
         """Call after each epoch; measures the whole rollout's KL only when the rule needs it."""
         if not self.policy_active:

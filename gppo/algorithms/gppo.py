@@ -316,13 +316,7 @@ def update(
             break
         stop.end_epoch(lambda: rollout_approx_kl(model, data))
     metrics = {k: v / counts[k] for k, v in sums.items()}
-    if stop.rollout_kl == stop.rollout_kl:  # measured (not NaN)
-        metrics["rollout_kl"] = stop.rollout_kl
-    metrics["epochs"] = float(epochs_begun)
-    metrics["policy_epochs"] = float(stop.policy_epochs)
-    metrics["minibatches"] = float(steps)
-    metrics["policy_minibatches"] = float(policy_steps)
-    return metrics
+    return metrics | stop.metrics(epochs_begun, steps, policy_steps)
 
 
 def train(

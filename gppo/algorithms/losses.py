@@ -10,7 +10,7 @@ from torch import Tensor
 
 from gppo.algorithms.buffers import Minibatch
 from gppo.models.backprop import mlp_backward, mlp_forward
-from gppo.models.mlp import GaussianPolicy, ValueNet
+from gppo.models.mlp import GaussianPolicy, ValueNet, gaussian_log_prob
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -89,9 +89,7 @@ def gaussian_policy_log_probs(policy: GaussianPolicy, obs: Tensor, actions: Tens
         obs: ``(B, obs_dim)`` normalised observations; actions: ``(B, act_dim)``.
     """
     with torch.no_grad():
-        mean = mlp_forward(policy.mean_net, obs)[0]
-        z = (actions - mean) * torch.exp(-policy.log_std)
-        return -0.5 * z.square().sum(-1) - policy.log_std.sum() - 0.5 * _LOG_2PI * z.shape[-1]
+        return gaussian_log_prob(actions, mlp_forward(policy.mean_net, obs)[0], policy.log_std)
 
 
 @torch.no_grad()

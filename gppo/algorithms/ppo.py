@@ -188,13 +188,7 @@ def update(
         metrics["explained_variance"] = explained_variance(predicted, data["returns"])
         metrics["entropy"] = float(gaussian_entropy(policy.log_std))
         metrics["policy_std"] = float(policy.log_std.exp().mean())
-    if stop.rollout_kl == stop.rollout_kl:  # measured (not NaN)
-        metrics["rollout_kl"] = stop.rollout_kl
-    metrics["epochs"] = float(epochs_begun)
-    metrics["policy_epochs"] = float(stop.policy_epochs)
-    metrics["minibatches"] = float(value_steps)
-    metrics["policy_minibatches"] = float(policy_steps)
-    return metrics
+    return metrics | stop.metrics(epochs_begun, value_steps, policy_steps)
 
 
 def sample_gaussian(
