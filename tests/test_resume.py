@@ -169,25 +169,21 @@ def test_a_state_resumes_in_process_too(env_id: str, tmp_path: Path) -> None:
     assert resumed.episodes == full.episodes
 
 
-def test_a_state_of_another_run_is_refused(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("seed", "hidden", "message"),
+    [(3, [16], "another config"), (4, [8], "seed")],
+    ids=["config", "seed"],
+)
+def test_a_state_of_another_run_is_refused(seed: int, hidden: list[int], message: str) -> None:
     states: list[dict[str, Any]] = []
     _tiny_ppo(checkpointing=Checkpointing(states.append, every_steps=512, every_seconds=None))
-    with pytest.raises(UsageError, match="another config"):
+    with pytest.raises(UsageError, match=message):
         train(
             "ppo",
             EnvSpec("InvertedPendulum-v5", num_envs=2),
-            3,
+            seed,
             Budget(1024),
-            {"rollout_steps": 32, "hidden": [16]},
-            checkpointing=Checkpointing(resume_from=states[0]),
-        )
-    with pytest.raises(UsageError, match="seed"):
-        train(
-            "ppo",
-            EnvSpec("InvertedPendulum-v5", num_envs=2),
-            4,
-            Budget(1024),
-            {"rollout_steps": 32, "hidden": [8]},
+            {"rollout_steps": 32, "hidden": hidden},
             checkpointing=Checkpointing(resume_from=states[0]),
         )
 
