@@ -10,7 +10,7 @@ import torch
 
 from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
 from gppo.errors import NumericalError
-from gppo.models.dspp import KernelMarginals, SigmaPointLayer
+from gppo.models.dspp import InverseCholeskyFactor, KernelMarginals, SigmaPointLayer
 from gppo.models.gp_actor_critic import GPActorCritic, Mixture
 
 F64 = torch.float64
@@ -111,11 +111,56 @@ def test_fused_kernel_backward_matches_autograd() -> None:
     torch.testing.assert_close(var, ref_var)
     for ours, theirs in zip(grads, ref, strict=True):
         torch.testing.assert_close(ours, theirs)
-    small = [
-        0.3 * torch.randn(s, dtype=F64, requires_grad=True)
-        for s in [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]
-    ]
-    assert torch.autograd.gradcheck(KernelMarginals.apply, small, fast_mode=True)
+    # Central differences along a random direction, independent of autograd: the directional
+    # derivative of <g, outputs> must equal <grads, direction>.
+    direction = [torch.randn_like(x) for x in inputs]
+    eps = 1e-6
+
+    def objective(step: float) -> torch.Tensor:
+        with torch.no_grad():
+            shifted = [x + step * v for x, v in zip(inputs, direction, strict=True)]
+            m, v = KernelMarginals.apply(*shifted)
+        return (m * g_mean).sum() + (v * g_var).sum()
+
+    numeric = (objective(eps) - objective(-eps)) / (2 * eps)
+    analytic = sum((g * v).sum() for g, v in zip(grads, direction, strict=True))
+    torch.testing.assert_close(analytic, numeric, rtol=1e-6, atol=1e-8)
+
+
+def test_fused_kernel_backward_runs_once_and_says_so_if_asked_twice() -> None:
+    # The backward reuses a saved buffer: a second backward must fail loudly, never quietly
+    # return gradients computed from the overwritten buffer.
+    torch.manual_seed(0)
+    shapes = [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]
+    inputs = [0.3 * torch.randn(s, dtype=F64, requires_grad=True) for s in shapes]
+    mean, var = KernelMarginals.apply(*inputs)
+    (mean.sum() + var.sum()).backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="inplace"):
+        (mean.sum() + var.sum()).backward()
+
+
+def test_inverse_cholesky_factor_gradient_matches_autograd_through_the_factorisation() -> None:
+    torch.manual_seed(0)
+    base = torch.randn(3, 9, 9, dtype=F64)
+    k = (base @ base.transpose(-1, -2) + 0.5 * torch.eye(9, dtype=F64)).requires_grad_()
+    g = torch.randn(3, 9, 9, dtype=F64)
+    chol = torch.linalg.cholesky(k.detach())
+    ours = InverseCholeskyFactor.apply(k, chol)
+    (d_ours,) = torch.autograd.grad((ours * g).sum(), k)
+    ref_chol = torch.linalg.cholesky(k)
+    eye = torch.eye(9, dtype=F64).expand(3, 9, 9)
+    ref = torch.linalg.solve_triangular(ref_chol, eye, upper=False).transpose(-1, -2)
+    (d_ref,) = torch.autograd.grad((ref * g).sum(), k)
+    torch.testing.assert_close(ours, ref)
+    # autograd's Cholesky gradient is the symmetrised one; so is ours.
+    torch.testing.assert_close(d_ours, d_ref)
+    assert torch.autograd.gradcheck(
+        lambda m: InverseCholeskyFactor.apply(
+            0.5 * (m + m.transpose(-1, -2)),
+            torch.linalg.cholesky(0.5 * (m + m.transpose(-1, -2)).detach()),
+        ),
+        (k.detach()[:1].clone().requires_grad_(),),
+    )
 
 
 def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() -> None:

@@ -47,6 +47,8 @@ from gppo.errors import NumericalError
 from gppo.models.dspp import CovarianceKind
 from gppo.models.flat import clip_grad_norm, flatten_tensors
 from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
+from gppo.models.matmul_precision import GradientProducts
+from gppo.models.matmul_precision import resolve as resolve_gradient_products
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +94,11 @@ class GPPOConfig:
     normalize_obs: bool = True
     normalize_values: bool = True
     adam_eps: float = 1e-5
+    gradient_products: GradientProducts = "auto"
+    """Arithmetic of the DSPP backward's two large products (``gppo.models.matmul_precision``):
+    ``"bfloat16"`` uses the CPU's bfloat16 matrix units (inputs rounded, float32 accumulation;
+    forwards stay float32), ``"float32"`` never does, ``"auto"`` takes bfloat16 where the CPU
+    has those units. The resolved choice is recorded with the run (``TrainResult.numerics``)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -138,6 +145,7 @@ def build_modules(config: GPPOConfig, obs_dim: int, act_dim: int) -> dict[str, n
         config.covariance,
         config.jitter,
     )
+    model.set_gradient_products(resolve_gradient_products(config.gradient_products))
     return {"model": model}
 
 
@@ -423,4 +431,5 @@ def train(
         episode_returns=loop.returns,
         episode_lengths=loop.lengths,
         extra_state={"value_scale": value_scale.stats.state_dict()},
+        numerics={"gradient_products": model.gradient_products},
     )

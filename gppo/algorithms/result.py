@@ -22,6 +22,9 @@ class TrainResult:
         extra_state: other state that the algorithm needs back, e.g. value-target statistics.
         env_steps, episodes: totals over the run.
         episode_returns, episode_lengths: every completed training episode, in order.
+        numerics: how the run computed where a machine could change it, recorded with the run
+            (GPPO: ``{"gradient_products": "bfloat16" | "float32"}``, see
+            ``gppo.models.matmul_precision``).
     """
 
     agent: Agent
@@ -32,3 +35,4 @@ class TrainResult:
     episode_returns: list[float] = field(default_factory=list)
     episode_lengths: list[int] = field(default_factory=list)
     extra_state: dict[str, Any] = field(default_factory=dict)
+    numerics: dict[str, str] = field(default_factory=dict)

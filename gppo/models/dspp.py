@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gppo.errors import NumericalError
+from gppo.models.matmul_precision import ResolvedGradientProducts, float32_matmul_precision
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +130,9 @@ class SigmaPointLayer(nn.Module):
             self.chol_variational_covar = nn.Parameter(torch.eye(M).repeat(D, 1, 1))
         if not first:
             self.sigma_points = nn.Parameter(torch.randn(num_sigma_points, d))
+        # The arithmetic of the backward's large products (gppo.models.matmul_precision); a
+        # forward is float32 (or the parameters' dtype) whatever this says.
+        self.gradient_products: ResolvedGradientProducts = "float32"
 
     @property
     def lengthscale(self) -> Tensor:
@@ -173,7 +177,9 @@ class SigmaPointLayer(nn.Module):
         eye = torch.eye(self.num_inducing, dtype=k_zz.dtype, device=k_zz.device)
         jitter = self.jitter
         for _ in range(4):
-            chol, info = torch.linalg.cholesky_ex(k_zz + jitter * eye)
+            # The factor is found without autograd: InverseCholeskyFactor differentiates
+            # K -> L^-T in closed form from L^-1 alone.
+            chol, info = torch.linalg.cholesky_ex(k_zz.detach() + jitter * eye)
             if not bool(info.any()):
                 break
             log.warning(
@@ -187,8 +193,7 @@ class SigmaPointLayer(nn.Module):
                 f"K_zz of a {self.in_dim}->{self.out_dim} DSPP layer is not positive definite "
                 f"even with jitter {jitter / 10:.1e}"
             )
-        l_inv = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
-        l_inv_t = l_inv.transpose(-1, -2)
+        l_inv_t = InverseCholeskyFactor.apply(k_zz, chol)  # type: ignore[no-untyped-call]  # torch stubs
         alpha = l_inv_t @ self.variational_mean.unsqueeze(-1)
         if self.covariance_kind == "mean_field":
             var_weights, chol_s = (self.variational_covariance_diag() - 1.0).unsqueeze(-1), None
@@ -223,7 +228,12 @@ class SigmaPointLayer(nn.Module):
         prior_var = factors.outputscale.view(-1, 1) + factors.jitter
         if factors.var_weights is not None:
             mean_update, var_update = KernelMarginals.apply(  # type: ignore[no-untyped-call]  # torch stubs
-                x_aug, z_aug, factors.l_inv_t, factors.alpha, factors.var_weights
+                x_aug,
+                z_aug,
+                factors.l_inv_t,
+                factors.alpha,
+                factors.var_weights,
+                self.gradient_products == "bfloat16",
             )
             return self.prior_mean(x) + mean_update, prior_var + var_update
         assert factors.chol_s is not None
@@ -255,16 +265,32 @@ class KernelMarginals(torch.autograd.Function):
         a_t   = k @ l_inv_t                   (D, B, M)   (L^-1 K_zx)^T
         var   = a_t^2 @ c                     (D, B)      sum_m A_m^2 (S_mm - 1)
 
-    Autograd would keep and revisit several ``(D, B, M)`` intermediates; here the backward
-    reuses ``k`` and ``a_t`` and makes five elementwise passes, which is where a CPU spends its
-    time at these sizes (the matmuls are the same). ``tests/test_dspp.py`` checks the result
-    against GPyTorch, ``tests/test_gppo_model.py`` against autograd.
+    Backward, with ``h = a_t * d_var`` (one pass)::
+
+        P         = k^T h                     (D, M, M)
+        d_l_inv_t = P * 2 c^T,   d_c = sum_rows(l_inv_t * P)
+        d_k       = h @ (2 c * l_inv_t^T) + d_mean alpha^T
+
+    ``d_c = sum_b d_var_b a_bm^2`` comes from the ``(M, M)`` product ``P`` already made, not
+    from another pass over ``(D, B, M)`` tensors, and the ``2 c`` scaling is folded into the
+    small matrices: on a CPU these sizes are bound by passes over ``(D, B, M)`` tensors as much
+    as by the products. (Appending ``alpha`` as an extra column of the big products would save
+    the matrix-vector passes, but an ``M + 1``-wide product costs more than both together.)
+    ``tests/test_dspp.py`` checks the result against GPyTorch, ``tests/test_gppo_model.py``
+    against autograd.
     """
 
     @staticmethod
     def forward(
-        ctx: Any, x_aug: Tensor, z_aug: Tensor, l_inv_t: Tensor, alpha: Tensor, c: Tensor
+        ctx: Any,
+        x_aug: Tensor,
+        z_aug: Tensor,
+        l_inv_t: Tensor,
+        alpha: Tensor,
+        c: Tensor,
+        bf16_gradients: bool = False,
     ) -> tuple[Tensor, Tensor]:
+        ctx.precision = "medium" if bf16_gradients and x_aug.dtype == torch.float32 else "highest"
         k = torch.bmm(x_aug, z_aug).exp_()
         mean = torch.bmm(k, alpha).squeeze(-1)
         a_t = torch.bmm(k, l_inv_t)
@@ -275,19 +301,58 @@ class KernelMarginals(torch.autograd.Function):
     @staticmethod
     def backward(
         ctx: Any, d_mean: Tensor, d_var: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, None]:
         x_aug, z_aug, l_inv_t, alpha, c, k, a_t = ctx.saved_tensors
-        g = a_t * d_var.unsqueeze(-1)  # (D, B, M)
-        d_c = (g * a_t).sum(1).unsqueeze(-1)  # (D, M, 1)
-        g.mul_(2.0 * c.transpose(-1, -2))  # d var / d a_t
-        d_l_inv_t = torch.bmm(k.transpose(-1, -2), g)
-        d_alpha = torch.bmm(k.transpose(-1, -2), d_mean.unsqueeze(-1))
-        d_k = torch.bmm(g, l_inv_t.transpose(-1, -2))
-        d_k.baddbmm_(d_mean.unsqueeze(-1), alpha.transpose(-1, -2))
-        d_log_k = d_k.mul_(k)
+        # a_t is not needed again, so h takes its memory: a fresh (D, B, M) buffer costs page
+        # faults worth a whole pass. A second backward through the same graph therefore
+        # raises PyTorch's in-place error (never returns wrong gradients).
+        h = a_t.mul_(d_var.unsqueeze(-1))
+        k_t = k.transpose(-1, -2)
+        two_c = 2.0 * c
+        with float32_matmul_precision(ctx.precision):
+            p = torch.bmm(k_t, h)  # (D, M, M)
+            d_k = torch.bmm(h, two_c * l_inv_t.transpose(-1, -2))
+        d_l_inv_t = p * two_c.transpose(-1, -2)
+        d_c = (l_inv_t * p).sum(-2).unsqueeze(-1)
+        d_alpha = torch.bmm(k_t, d_mean.unsqueeze(-1))
+        d_log_k = d_k.baddbmm_(d_mean.unsqueeze(-1), alpha.transpose(-1, -2)).mul_(k)
         d_x_aug = torch.bmm(d_log_k, z_aug.transpose(-1, -2))
         d_z_aug = torch.bmm(x_aug.transpose(-1, -2), d_log_k)
-        return d_x_aug, d_z_aug, d_l_inv_t, d_alpha, d_c
+        return d_x_aug, d_z_aug, d_l_inv_t, d_alpha, d_c, None
+
+
+class InverseCholeskyFactor(torch.autograd.Function):
+    """``K -> L^-T`` for ``L L^T = K`` (batched ``(D, M, M)``), differentiated in closed form.
+
+    ``chol`` is ``L``, found beforehand without autograd (the jitter retries of
+    :meth:`SigmaPointLayer.factorise`); the forward only inverts it. With ``X = L^-1``,
+    ``dL = L Phi(X dK X^T)`` (``Phi``: the lower triangle with the diagonal halved) gives
+    ``dX = -Phi(X dK X^T) X``, so for a loss gradient ``G`` with respect to ``X^T``::
+
+        dK = -1/2 X^T (Phi(A) + Phi(A)^T) X,    A = G^T X^T
+
+    (symmetrised, as ``K`` is): three ``M x M`` products, where autograd through
+    ``cholesky`` and ``solve_triangular`` makes several triangular solves and masks.
+    ``tests/test_gppo_model.py`` checks it against that autograd path in float64.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, k: Tensor, chol: Tensor) -> Tensor:
+        eye = torch.eye(chol.shape[-1], dtype=chol.dtype, device=chol.device)
+        l_inv = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
+        ctx.save_for_backward(l_inv)
+        l_inv_t: Tensor = l_inv.transpose(-1, -2)
+        return l_inv_t
+
+    @staticmethod
+    def backward(ctx: Any, d_l_inv_t: Tensor) -> tuple[Tensor, None]:
+        (l_inv,) = ctx.saved_tensors
+        l_inv_t = l_inv.transpose(-1, -2)
+        a = torch.bmm(d_l_inv_t.transpose(-1, -2), l_inv_t)  # A = G^T X^T
+        lower = a.tril(-1)
+        sym = lower + lower.transpose(-1, -2) + torch.diag_embed(a.diagonal(dim1=-2, dim2=-1))
+        d_k = torch.bmm(torch.bmm(l_inv_t, sym), l_inv).mul_(-0.5)
+        return d_k, None
 
 
 class SigmaPointNetwork(nn.Module):

@@ -1,0 +1,60 @@
+"""Which arithmetic the DSPP's gradient products use: float32, or bfloat16 on matrix units.
+
+A DSPP layer's backward has two products of the size of its forward's largest one (``(Q n, M) x
+(M, M)`` and ``(M, Q n) x (Q n, M)``, see :class:`gppo.models.dspp.KernelMarginals`). On a CPU
+with bfloat16 matrix units (Intel AMX, or AVX-512 BF16), oneDNN computes float32 products from
+bfloat16-rounded inputs with float32 accumulation when PyTorch's float32 matmul precision is
+``"medium"``: about 3.5x faster for those products here (docs/design.md). Rounding the inputs
+costs accuracy, so it is used only where measured harmless:
+
+- never in a forward pass: means and variances stay float32 throughout (near the inducing
+  points a layer's variance is a difference of nearly equal terms, and bfloat16 inputs there
+  gave relative errors of order one);
+- in the two backward products only, where it moves every parameter's gradient by about
+  ``4e-3`` of its norm (float64 reference, ``tests/test_matmul_precision.py``): far below the
+  minibatch noise that Adam already averages.
+
+``"auto"`` takes bfloat16 where the CPU has those units and float32 elsewhere (a CPU without them
+gains nothing and, emulating bfloat16, could lose), so a run's numerics depend on its machine:
+the resolved choice is recorded with every run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Literal
+
+import torch
+
+GradientProducts = Literal["auto", "float32", "bfloat16"]
+ResolvedGradientProducts = Literal["float32", "bfloat16"]
+
+
+def has_bf16_matrix_units() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices in hardware (AMX tiles or AVX-512 BF16)."""
+    if not torch.backends.mkldnn.is_available():  # type: ignore[no-untyped-call]  # torch stubs
+        return False
+    cpu = torch.cpu
+    amx = getattr(cpu, "_is_amx_tile_supported", lambda: False)
+    avx512_bf16 = getattr(cpu, "_is_avx512_bf16_supported", lambda: False)
+    return bool(amx() or avx512_bf16())
+
+
+def resolve(choice: GradientProducts, bf16_units: bool | None = None) -> ResolvedGradientProducts:
+    """The arithmetic ``choice`` means on this machine (``bf16_units`` overrides detection)."""
+    if choice != "auto":
+        return choice
+    units = has_bf16_matrix_units() if bf16_units is None else bf16_units
+    return "bfloat16" if units else "float32"
+
+
+@contextmanager
+def float32_matmul_precision(precision: Literal["highest", "high", "medium"]) -> Iterator[None]:
+    """PyTorch's float32 matmul precision set to ``precision`` inside the block, then restored."""
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision(precision)
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(previous)
