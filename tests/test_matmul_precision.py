@@ -137,3 +137,61 @@ def test_the_choice_reaches_every_layer_and_the_run_record() -> None:
         assert result.numerics == {"gradient_products": choice}
     _, result = train("gppo", env, 0, Budget(32), overrides)
     assert result.numerics == {"gradient_products": resolve("auto")}
+
+
+def test_ddpg_update_products_in_bf16_stay_close_to_float64() -> None:
+    """DDPG's critic at its training sizes (256x256, batch 256): loss and weight gradients.
+
+    Measured: the loss within 1e-3, the weight gradients 5e-3 to 8e-2 of their norms from
+    float64 (float32: 3e-7). Much coarser than GPPO's gradient products, which is why DDPG's
+    default stays float32 (``DDPGConfig.update_matmuls``).
+    """
+    if not has_bf16_matrix_units():
+        pytest.skip("this CPU has no bfloat16 matrix units: the bfloat16 path is never chosen")
+    from gppo.models.backprop import mlp_backward, mlp_forward
+    from gppo.models.matmul_precision import float32_matmul_precision
+    from gppo.models.mlp import QNet
+
+    torch.manual_seed(0)
+    critic = QNet(17, 6, (256, 256), "relu")
+    x, target = torch.randn(256, 23), torch.randn(256)
+
+    def loss_and_grads(
+        net: torch.nn.Module, inputs: torch.Tensor, y: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        for p in net.parameters():
+            p.grad = torch.zeros_like(p)
+        with torch.no_grad():
+            q, saved = mlp_forward(net, inputs)
+            err = q.squeeze(-1) - y
+            mlp_backward(net, saved, err.mul(2.0 / len(y)).unsqueeze(-1))
+        return err.square().mean(), [p.grad.clone() for p in net.parameters()]
+
+    ref_loss, ref_grads = loss_and_grads(_as_float64(critic.net), x.double(), target.double())
+    with float32_matmul_precision("medium"):
+        loss16, grads16 = loss_and_grads(critic.net, x, target)
+    loss32, grads32 = loss_and_grads(critic.net, x, target)
+    assert not torch.equal(loss16, loss32), "medium precision did not change the products"
+    assert abs(loss16.item() - ref_loss.item()) < 1e-2 * ref_loss.item()
+    for g16, g32, ref in zip(grads16, grads32, ref_grads, strict=True):
+        assert (g32.double() - ref).norm() < 1e-4 * ref.norm()
+        assert (g16.double() - ref).norm() < 0.1 * ref.norm()
+
+
+def _as_float64(net: torch.nn.Module) -> torch.nn.Module:
+    import copy
+
+    return copy.deepcopy(net).to(torch.float64)
+
+
+def test_ddpg_records_its_update_arithmetic() -> None:
+    from gppo.algorithms import Budget, train
+    from gppo.envs import EnvSpec
+
+    env = EnvSpec("Pendulum-v1", num_envs=1)
+    tiny = {"hidden": (16, 16), "start_steps": 20, "update_after": 20, "update_every": 10}
+    for choice in ("float32", "bfloat16"):
+        _, result = train("ddpg", env, 0, Budget(60), tiny | {"update_matmuls": choice})
+        assert result.numerics == {"update_matmuls": choice}
+    _, result = train("ddpg", env, 0, Budget(60), tiny)
+    assert result.numerics == {"update_matmuls": "float32"}  # the default

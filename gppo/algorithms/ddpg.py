@@ -15,6 +15,7 @@ import copy
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -31,6 +32,8 @@ from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_d
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
+from gppo.models.matmul_precision import MatmulArithmetic, float32_matmul_precision
+from gppo.models.matmul_precision import resolve as resolve_arithmetic
 from gppo.models.mlp import Activation, DeterministicActor, QNet
 
 
@@ -57,6 +60,13 @@ class DDPGConfig:
     normalize_obs: bool = False
     report_every: int = 1_000
     """Env steps between progress reports."""
+    update_matmuls: MatmulArithmetic = "float32"
+    """Arithmetic of the update's matrix products (``gppo.models.matmul_precision``):
+    ``"bfloat16"`` rounds their inputs to bfloat16 for the CPU's matrix units (float32
+    accumulation; ~1.25x end to end on Walker2d-v5 here), ``"float32"`` never does, ``"auto"``
+    takes bfloat16 where the CPU has those units. Acting is float32 either way. The default is
+    float32: bfloat16 moves the weight gradients by up to ~8% of their norm, and its effect on
+    learning has not been measured yet. Recorded with the run (``TrainResult.numerics``)."""
 
     def __post_init__(self) -> None:
         for name in ("buffer_size", "batch_size", "update_every", "report_every"):
@@ -167,6 +177,9 @@ def train(
     modules = build_modules(config, obs_dim, act_dim)
     for module in modules.values():
         module.to(device)
+    arithmetic = resolve_arithmetic(config.update_matmuls)
+    # "medium": float32 products from bfloat16-rounded inputs (oneDNN on matrix units).
+    precision: Literal["highest", "medium"] = "medium" if arithmetic == "bfloat16" else "highest"
     actor, critic = modules["actor"], modules["critic"]
     optimizers: dict[str, torch.optim.Optimizer] = {
         "actor": torch.optim.Adam(
@@ -217,13 +230,16 @@ def train(
             if run.env_steps >= config.update_after:
                 schedule.updates_due += n
             if schedule.updates_due >= config.update_every:
-                for _ in range(schedule.updates_due):
-                    batch = buffer.gather(buffer.sample_indices(config.batch_size, rng), device)
-                    batch = batch._replace(
-                        obs=_norm(normalizer, batch.obs), next_obs=_norm(normalizer, batch.next_obs)
-                    )
-                    losses.append(update_step(batch, modules, optimizers, config))
-                    polyak_update(target_params, source_params, config.polyak)
+                with float32_matmul_precision(precision):
+                    for _ in range(schedule.updates_due):
+                        indices = buffer.sample_indices(config.batch_size, rng)
+                        batch = buffer.gather(indices, device)
+                        batch = batch._replace(
+                            obs=_norm(normalizer, batch.obs),
+                            next_obs=_norm(normalizer, batch.next_obs),
+                        )
+                        losses.append(update_step(batch, modules, optimizers, config))
+                        polyak_update(target_params, source_params, config.polyak)
                 schedule.updates_due = 0
             finished = budget.done(run.env_steps, run.tracker.count)
             if run.env_steps >= schedule.next_report or finished:
@@ -264,6 +280,7 @@ def train(
         episodes=run.tracker.count,
         episode_returns=run.returns,
         episode_lengths=run.lengths,
+        numerics={"update_matmuls": arithmetic},
     )
 
 

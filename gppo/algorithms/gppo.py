@@ -47,7 +47,7 @@ from gppo.errors import NumericalError
 from gppo.models.dspp import CovarianceKind
 from gppo.models.flat import clip_grad_norm, flatten_tensors
 from gppo.models.gp_actor_critic import Architecture, Factors, GPActorCritic, GPPolicy, Mixture
-from gppo.models.matmul_precision import GradientProducts
+from gppo.models.matmul_precision import MatmulArithmetic
 from gppo.models.matmul_precision import resolve as resolve_gradient_products
 
 log = logging.getLogger(__name__)
@@ -94,7 +94,7 @@ class GPPOConfig:
     normalize_obs: bool = True
     normalize_values: bool = True
     adam_eps: float = 1e-5
-    gradient_products: GradientProducts = "auto"
+    gradient_products: MatmulArithmetic = "auto"
     """Arithmetic of the DSPP backward's two large products (``gppo.models.matmul_precision``):
     ``"bfloat16"`` uses the CPU's bfloat16 matrix units (inputs rounded, float32 accumulation;
     forwards stay float32), ``"float32"`` never does, ``"auto"`` takes bfloat16 where the CPU

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gppo.errors import NumericalError
-from gppo.models.matmul_precision import ResolvedGradientProducts, float32_matmul_precision
+from gppo.models.matmul_precision import ResolvedArithmetic, float32_matmul_precision
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +58,10 @@ class LayerFactors:
     Shapes: ``D`` GPs, ``M`` inducing points, ``d`` input dims.
 
     Attributes:
-        z_scaled: ``(D, M, d)`` inducing inputs divided by the length-scales.
-        log_k_bias: ``(D, 1, M)`` ``log s - |z|^2 / 2``, the input-free part of ``log k(x, z)``.
+        z_aug: ``(D, d + 2, M)`` the columns ``[z / l, 1, log s - |z / l|^2 / 2]`` per inducing
+            point: ``log k(x, z) = [x / l, -|x / l|^2 / 2, 1] . z_aug`` (see :meth:`marginals`).
         inv_lengthscale: ``(D, 1, d)``.
-        outputscale: ``(D, 1, 1)``.
+        prior_var: ``(D, 1)`` ``k(x, x) + jitter``, the same for every input (RBF).
         l_inv_t: ``(D, M, M)`` the transpose of ``L^-1``, ``L L^T = K_zz + jitter I``.
         alpha: ``(D, M, 1)`` ``L^-T m``: the mean is ``mu(x) + K_xz alpha``.
         var_weights: ``(D, M, 1)`` ``S_mm - 1`` (mean-field) or ``None`` (full).
@@ -69,10 +69,9 @@ class LayerFactors:
         jitter: the jitter that was added (after any retries).
     """
 
-    z_scaled: Tensor
-    log_k_bias: Tensor
+    z_aug: Tensor
     inv_lengthscale: Tensor
-    outputscale: Tensor
+    prior_var: Tensor
     l_inv_t: Tensor
     alpha: Tensor
     var_weights: Tensor | None
@@ -132,7 +131,7 @@ class SigmaPointLayer(nn.Module):
             self.sigma_points = nn.Parameter(torch.randn(num_sigma_points, d))
         # The arithmetic of the backward's large products (gppo.models.matmul_precision); a
         # forward is float32 (or the parameters' dtype) whatever this says.
-        self.gradient_products: ResolvedGradientProducts = "float32"
+        self.gradient_products: ResolvedArithmetic = "float32"
 
     @property
     def lengthscale(self) -> Tensor:
@@ -199,10 +198,13 @@ class SigmaPointLayer(nn.Module):
             var_weights, chol_s = (self.variational_covariance_diag() - 1.0).unsqueeze(-1), None
         else:
             var_weights, chol_s = None, self.chol_variational_covar.tril()
-        log_k_bias = (self.outputscale.log().view(-1, 1) - 0.5 * z_sqnorm).unsqueeze(-2)
-        return LayerFactors(
-            z, log_k_bias, inv_ls, scale, l_inv_t, alpha, var_weights, chol_s, jitter
-        )
+        # Built once per factorisation, not per forward: the rollout's steps reuse it.
+        log_k_bias = self.outputscale.log().view(-1, 1) - 0.5 * z_sqnorm  # (D, M)
+        z_aug = torch.cat(
+            [z, torch.ones_like(z[..., :1]), log_k_bias.unsqueeze(-1)], dim=-1
+        ).transpose(-1, -2)
+        prior_var = self.outputscale.view(-1, 1) + jitter
+        return LayerFactors(z_aug, inv_ls, prior_var, l_inv_t, alpha, var_weights, chol_s, jitter)
 
     def prior_mean(self, x: Tensor) -> Tensor:
         """``mu(x)``: ``(B, d) -> (D, B)``."""
@@ -217,15 +219,7 @@ class SigmaPointLayer(nn.Module):
         # the (D, B, M) log-kernel, the largest tensor of the forward pass.
         ones = torch.ones_like(xs[..., :1])
         x_aug = torch.cat([xs, -0.5 * xs.square().sum(-1, keepdim=True), ones], dim=-1)
-        z_aug = torch.cat(
-            [
-                factors.z_scaled,
-                torch.ones_like(factors.z_scaled[..., :1]),
-                factors.log_k_bias.transpose(-1, -2),
-            ],
-            dim=-1,
-        ).transpose(-1, -2)
-        prior_var = factors.outputscale.view(-1, 1) + factors.jitter
+        z_aug, prior_var = factors.z_aug, factors.prior_var
         if factors.var_weights is not None:
             mean_update, var_update = KernelMarginals.apply(  # type: ignore[no-untyped-call]  # torch stubs
                 x_aug,

@@ -32,7 +32,7 @@ from gppo.models.dspp import (
     SigmaPointNetwork,
     log_mixture_weights,
 )
-from gppo.models.matmul_precision import ResolvedGradientProducts
+from gppo.models.matmul_precision import ResolvedArithmetic
 
 Architecture = Literal["separate", "shared_trunk"]
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -179,14 +179,14 @@ class GPActorCritic(nn.Module):
             self.raw_weights = nn.Parameter(torch.randn(q))
         self.raw_policy_noise = nn.Parameter(torch.zeros(act_dim))
         self.raw_value_noise = nn.Parameter(torch.zeros(1))
-        self._gradient_products: ResolvedGradientProducts = "float32"
+        self._gradient_products: ResolvedArithmetic = "float32"
 
     @property
-    def gradient_products(self) -> ResolvedGradientProducts:
+    def gradient_products(self) -> ResolvedArithmetic:
         """The arithmetic of every layer's large backward products (all layers share it)."""
         return self._gradient_products
 
-    def set_gradient_products(self, choice: ResolvedGradientProducts) -> None:
+    def set_gradient_products(self, choice: ResolvedArithmetic) -> None:
         """Use ``choice`` in every layer's backward (``gppo.models.matmul_precision``)."""
         self._gradient_products = choice
         for module in self.modules():

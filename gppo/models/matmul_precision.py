@@ -1,4 +1,8 @@
-"""Which arithmetic the DSPP's gradient products use: float32, or bfloat16 on matrix units.
+"""Which arithmetic the large matrix products use: float32, or bfloat16 on matrix units.
+
+Two places can choose: GPPO's DSPP gradient products (``GPPOConfig.gradient_products``) and
+DDPG's update (``DDPGConfig.update_matmuls``: its 256x256 MLPs at batch 256 are products
+throughout). PPO's 64x64 networks at minibatch 64 are too small for the units to matter.
 
 A DSPP layer's backward has two products of the size of its forward's largest one (``(Q n, M) x
 (M, M)`` and ``(M, Q n) x (Q n, M)``, see :class:`gppo.models.dspp.KernelMarginals`). On a CPU
@@ -10,9 +14,13 @@ costs accuracy, so it is used only where measured harmless:
 - never in a forward pass: means and variances stay float32 throughout (near the inducing
   points a layer's variance is a difference of nearly equal terms, and bfloat16 inputs there
   gave relative errors of order one);
-- in the two backward products only, where it moves every parameter's gradient by about
-  ``4e-3`` of its norm (float64 reference, ``tests/test_matmul_precision.py``): far below the
-  minibatch noise that Adam already averages.
+- in the two backward products only, where it moves every parameter's gradient by at most
+  ``1e-2`` of its norm, typically ``1e-3`` (float64 reference, ``tests/test_matmul_precision.py``):
+  far below the minibatch noise that Adam already averages.
+
+DDPG's MLPs have no such cancellation; there the whole update (forward and backward, not the
+acting) may use bfloat16 inputs. Its weight gradients move by up to ~8% of their norm (the test
+holds them against float64), so DDPG's default stays float32 until a learning check says more.
 
 ``"auto"`` takes bfloat16 where the CPU has those units and float32 elsewhere (a CPU without them
 gains nothing and, emulating bfloat16, could lose), so a run's numerics depend on its machine:
@@ -27,8 +35,8 @@ from typing import Literal
 
 import torch
 
-GradientProducts = Literal["auto", "float32", "bfloat16"]
-ResolvedGradientProducts = Literal["float32", "bfloat16"]
+MatmulArithmetic = Literal["auto", "float32", "bfloat16"]
+ResolvedArithmetic = Literal["float32", "bfloat16"]
 
 
 def has_bf16_matrix_units() -> bool:
@@ -41,7 +49,7 @@ def has_bf16_matrix_units() -> bool:
     return bool(amx() or avx512_bf16())
 
 
-def resolve(choice: GradientProducts, bf16_units: bool | None = None) -> ResolvedGradientProducts:
+def resolve(choice: MatmulArithmetic, bf16_units: bool | None = None) -> ResolvedArithmetic:
     """The arithmetic ``choice`` means on this machine (``bf16_units`` overrides detection)."""
     if choice != "auto":
         return choice
