@@ -230,6 +230,25 @@ def cmd_plan(args: argparse.Namespace) -> int:
     spec, plan = _load(args.study)
     out.print(plan_table(plan, None))
     out.print(f"{len(plan.runs)} runs in study {spec.name!r}")
+    if args.estimate:
+        from gppo.study.estimate import estimate, estimate_summary, estimate_table
+
+        workers = args.workers
+        if workers is None and spec.executor.kind == "local":
+            workers = spec.executor.workers
+
+        def calibrated(run: Any, speed: Any) -> None:
+            err.print(
+                f"calibrated {run.algorithm} on {run.env_id} ({run.num_envs} envs): "
+                f"{speed.train_steps_per_s:,.0f} training env-steps/s, "
+                f"{speed.eval_steps_per_s:,.0f} evaluation env-steps/s"
+            )
+
+        err.print("calibrating: a short training run per algorithm and environment ...")
+        est = estimate(plan, workers, calibrated)
+        out.print(estimate_table(est))
+        for line in estimate_summary(est):
+            out.print(line)
     return 0
 
 
@@ -595,6 +614,16 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "run":
             sp.add_argument("--workers", type=_positive_int, help="override executor workers")
             _add_status_interval(sp)
+        if name == "plan":
+            sp.add_argument(
+                "--estimate",
+                action="store_true",
+                help="also estimate CPU-hours and wall time from a short calibration run of "
+                "each algorithm on each environment (seconds each, on this machine)",
+            )
+            sp.add_argument(
+                "--workers", type=_positive_int, help="workers to schedule the estimate on"
+            )
         sp.set_defaults(func=func)
     sp = sub.add_parser("tune", help="tune hyperparameters with Optuna (the tuning section)")
     sp.add_argument("study", help="the study file (study.yaml) with a tuning section")

@@ -1,0 +1,236 @@
+"""What a study will cost before it runs: CPU-hours per cell and wall time on its executor.
+
+The estimate rests on throughput measured on this machine: a short calibration run of every
+distinct (algorithm, config, env, parallel envs) in the plan, with the study's own settings and
+one torch thread, as a worker runs it. From it:
+
+- a cell's **training time** is its budget over the measured env-steps/s. A budget in episodes
+  becomes a range of env steps: at least ``episodes x`` the mean episode length seen during the
+  calibration (an early policy falls fast, so this is a floor), at most ``episodes x`` the task's
+  time limit (every episode runs to the end). Both ends are printed;
+- its **evaluation time** is the evaluation episodes (final, and periodic ones if
+  ``evaluation.every`` is set) x evaluation variants x the same episode-length range, over the
+  measured evaluation env-steps/s;
+- the **wall time** schedules the cells in plan order, each on the first free worker, as the
+  executors do, on the executor's workers (the local
+  executor's ``workers``, or ``--workers``); a Ray cluster's size is unknown here, so without
+  ``--workers`` only the longest cell (a floor on the wall time) is given.
+
+What it cannot know: throughput falls when workers share memory bandwidth (two workers on two
+cores each ran ~10-20% slower than one alone here), and learning changes the cost per step
+(DDPG's random start steps are cheaper, PPO and GPPO updates cost the same per step throughout).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+from rich.table import Table
+from rich.text import Text
+
+from gppo.algorithms import Budget, train
+from gppo.algorithms.progress import Progress
+from gppo.envs.make import EnvSpec
+from gppo.evaluation import evaluate
+from gppo.study.plan import Plan, RunSpec, canonical_json
+
+#: Env steps of a calibration run, at least (GPPO's and PPO's default rollouts are 2,288 and
+#: 2,048 steps: two iterations fit, so an update is always measured).
+CALIBRATION_STEPS = 4_096
+#: Evaluation episodes timed per calibration.
+CALIBRATION_EPISODES = 2
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """Measured speed of one (algorithm, config, env) on this machine.
+
+    Attributes:
+        train_steps_per_s: env steps per second of training (rollouts and updates together).
+        eval_steps_per_s: env steps per second of a deterministic evaluation.
+        mean_episode_length: over the episodes the calibration's training finished (NaN if none).
+        time_limit: the task's episode cap (its TimeLimit), or None.
+    """
+
+    train_steps_per_s: float
+    eval_steps_per_s: float
+    mean_episode_length: float
+    time_limit: int | None
+
+
+@dataclass(frozen=True)
+class CellEstimate:
+    """One cell's expected cost, as a (low, high) range in seconds of one worker."""
+
+    run: RunSpec
+    train_s: tuple[float, float]
+    eval_s: tuple[float, float]
+
+    @property
+    def total_s(self) -> tuple[float, float]:
+        return self.train_s[0] + self.eval_s[0], self.train_s[1] + self.eval_s[1]
+
+
+@dataclass(frozen=True)
+class StudyEstimate:
+    """The whole study: every cell, CPU-hours, and the wall time on ``workers`` (or None)."""
+
+    cells: tuple[CellEstimate, ...]
+    workers: int | None
+
+    @property
+    def cpu_hours(self) -> tuple[float, float]:
+        return (
+            sum(c.total_s[0] for c in self.cells) / 3600,
+            sum(c.total_s[1] for c in self.cells) / 3600,
+        )
+
+    @property
+    def wall_s(self) -> tuple[float, float] | None:
+        if self.workers is None:
+            return None
+        return (
+            schedule_length([c.total_s[0] for c in self.cells], self.workers),
+            schedule_length([c.total_s[1] for c in self.cells], self.workers),
+        )
+
+    @property
+    def longest_cell_s(self) -> tuple[float, float]:
+        return max(c.total_s[0] for c in self.cells), max(c.total_s[1] for c in self.cells)
+
+
+def schedule_length(durations: Sequence[float], workers: int) -> float:
+    """Makespan of ``durations`` started in order, each on the first worker to come free.
+
+    That is how the executors run a plan (cells in plan order, a new one whenever a worker
+    finishes), so a long cell late in the plan lengthens the study by its whole duration.
+    """
+    if workers <= 0:
+        raise ValueError(f"workers must be positive, got {workers}")
+    loads = [0.0] * min(workers, max(len(durations), 1))
+    heapq.heapify(loads)
+    for d in durations:
+        heapq.heappush(loads, heapq.heappop(loads) + d)
+    return max(loads)
+
+
+def calibration_key(run: RunSpec) -> str:
+    """Runs that share this key train at the same speed: one calibration serves them all."""
+    return canonical_json([run.algorithm, run.config, run.env_id, run.num_envs, run.perturbation])
+
+
+def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
+    """Train ``run``'s algorithm and config briefly on its env and time it (one torch thread).
+
+    The rate is taken between the first progress report past half the calibration and the
+    end: start-up, the first update's warm-up and DDPG's update-free first ``update_after``
+    steps stay out of it.
+    """
+    env = run.env_spec()
+    marks: list[tuple[int, float]] = []
+
+    def mark(progress: Progress) -> None:
+        marks.append((progress.env_steps, time.perf_counter()))
+
+    t0 = time.perf_counter()
+    _, result = train(run.algorithm, env, run.seed, Budget(steps), run.config, mark, threads=1)
+    t_end = time.perf_counter()
+    start = next(((n, t) for n, t in marks if n >= steps // 2 and n < result.env_steps), (0, t0))
+    train_rate = (result.env_steps - start[0]) / (t_end - start[1])
+    one = EnvSpec(run.env_id, env.perturbation, num_envs=1)
+    t0 = time.perf_counter()
+    ev = evaluate(result.agent, one, CALIBRATION_EPISODES, True, seed=run.seed)
+    eval_rate = float(sum(ev.lengths)) / (time.perf_counter() - t0)
+    lengths = result.episode_lengths
+    mean_len = float(sum(lengths) / len(lengths)) if lengths else math.nan
+    return Throughput(train_rate, eval_rate, mean_len, time_limit(run.env_id))
+
+
+def time_limit(env_id: str) -> int | None:
+    """The registered episode cap of ``env_id`` (Gymnasium's ``max_episode_steps``)."""
+    steps = gym.spec(env_id).max_episode_steps
+    return int(steps) if steps is not None else None
+
+
+def episode_steps(episodes: int, speed: Throughput) -> tuple[float, float]:
+    """Env steps that ``episodes`` episodes take: (floor from the calibration, time-limit cap)."""
+    cap = speed.time_limit if speed.time_limit is not None else speed.mean_episode_length
+    floor = speed.mean_episode_length if math.isfinite(speed.mean_episode_length) else 1.0
+    high = cap if cap is not None and math.isfinite(cap) else floor
+    return episodes * min(floor, high), episodes * high
+
+
+def estimate_cell(run: RunSpec, speed: Throughput) -> CellEstimate:
+    if run.budget_unit == "steps":
+        steps = (float(run.budget_amount), float(run.budget_amount))
+    else:
+        steps = episode_steps(run.budget_amount, speed)
+    train_s = (steps[0] / speed.train_steps_per_s, steps[1] / speed.train_steps_per_s)
+    evaluations = 1
+    if run.evaluation.every:
+        evaluations += int(steps[1] // run.evaluation.every)
+    per_eval = episode_steps(run.evaluation.episodes, speed)
+    variants = len(run.eval_perturbations)
+    eval_s = tuple(evaluations * variants * s / speed.eval_steps_per_s for s in per_eval)
+    return CellEstimate(run, train_s, (eval_s[0], eval_s[1]))
+
+
+def estimate(
+    plan: Plan,
+    workers: int | None,
+    on_calibrated: Callable[[RunSpec, Throughput], None] | None = None,
+    steps: int = CALIBRATION_STEPS,
+) -> StudyEstimate:
+    """Calibrate each distinct training setup of ``plan`` once, then cost every cell."""
+    speeds: dict[str, Throughput] = {}
+    for run in plan.runs:
+        key = calibration_key(run)
+        if key not in speeds:
+            speeds[key] = calibrate(run, steps)
+            if on_calibrated is not None:
+                on_calibrated(run, speeds[key])
+    cells = tuple(estimate_cell(run, speeds[calibration_key(run)]) for run in plan.runs)
+    return StudyEstimate(cells, workers)
+
+
+def _span(seconds: tuple[float, float], unit: float = 3600.0, digits: int = 2) -> str:
+    low, high = seconds[0] / unit, seconds[1] / unit
+    if math.isclose(low, high, rel_tol=1e-9):
+        return f"{low:.{digits}f}"
+    return f"{low:.{digits}f}-{high:.{digits}f}"
+
+
+def estimate_table(est: StudyEstimate) -> Table:
+    """Per cell: budget, training and evaluation hours (ranges for episode budgets)."""
+    table = Table(title="estimated cost (one worker per cell, one torch thread)")
+    for column in ("run", "budget", "train h", "eval h", "total h"):
+        table.add_column(column, justify="left" if column in ("run", "budget") else "right")
+    for cell in est.cells:
+        table.add_row(
+            Text(cell.run.name),
+            Text(str(cell.run.budget)),
+            _span(cell.train_s),
+            _span(cell.eval_s),
+            _span(cell.total_s),
+        )
+    return table
+
+
+def estimate_summary(est: StudyEstimate) -> list[str]:
+    """The totals as lines: CPU-hours, and wall time on the workers (or the longest cell)."""
+    low, high = est.cpu_hours
+    lines = [f"total: {_span((low * 3600, high * 3600))} CPU-hours"]
+    wall = est.wall_s
+    if wall is not None:
+        lines.append(f"wall time on {est.workers} worker(s): {_span(wall)} h")
+    else:
+        lines.append(
+            f"longest cell: {_span(est.longest_cell_s)} h (a floor on the wall time; "
+            "pass --workers N for a schedule)"
+        )
+    return lines

@@ -1,0 +1,105 @@
+"""The cost estimate: scheduling, episode budgets as step ranges, and `plan --estimate`."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gppo.study.estimate import (
+    Throughput,
+    calibration_key,
+    episode_steps,
+    estimate_cell,
+    schedule_length,
+    time_limit,
+)
+from gppo.study.plan import expand
+from gppo.study.spec import load_study
+
+STUDY = """
+name: est
+seeds: 2
+algorithms:
+  - name: ppo
+    overrides: {hidden: [8]}
+  - name: ddpg
+    overrides: {hidden: [8], start_steps: 100, update_after: 100}
+environments:
+  - id: InvertedPendulum-v5
+    steps: 20000
+  - id: Pendulum-v1
+    episodes: 30
+perturbations:
+  train: [nominal]
+  evaluate: [nominal, gravity=0.5]
+evaluation: {episodes: 4, every: 5000, periodic_episodes: 2, deterministic: true}
+executor: {kind: local, workers: 2}
+"""
+
+
+def test_cells_are_scheduled_in_plan_order_on_the_first_free_worker() -> None:
+    assert schedule_length([3, 3, 2, 2, 2], 2) == 7  # 3+2+2 | 3+2 (the best split is 6)
+    assert schedule_length([5, 1, 1, 1], 2) == 5  # 5 | 1+1+1
+    assert schedule_length([1, 1, 1, 5], 2) == 6  # the long cell starts late: 1+1 | 1+5
+    assert schedule_length([4.0], 8) == 4.0
+    assert schedule_length([1, 2, 3], 1) == 6
+    assert schedule_length([], 2) == 0.0
+    with pytest.raises(ValueError, match="workers"):
+        schedule_length([1], 0)
+
+
+def test_episode_budgets_span_the_calibrated_length_to_the_time_limit() -> None:
+    speed = Throughput(1000.0, 4000.0, mean_episode_length=20.0, time_limit=1000)
+    assert episode_steps(30, speed) == (600.0, 30_000.0)
+    # A task whose calibration saw no episode end: the floor is one step per episode.
+    blind = Throughput(1000.0, 4000.0, math.nan, 200)
+    assert episode_steps(10, blind) == (10.0, 2000.0)
+    assert time_limit("Pendulum-v1") == 200
+    assert time_limit("Walker2d-v5") == 1000
+
+
+def test_a_cell_costs_its_budget_and_every_evaluation(tmp_path: Path) -> None:
+    (tmp_path / "study.yaml").write_text(STUDY)
+    spec = load_study(tmp_path / "study.yaml")
+    plan = expand(spec)
+    ppo = next(r for r in plan.runs if r.algorithm == "ppo" and r.env_id.startswith("Inverted"))
+    speed = Throughput(2000.0, 5000.0, mean_episode_length=50.0, time_limit=1000)
+    cell = estimate_cell(ppo, speed)
+    assert cell.train_s == (10.0, 10.0)  # 20,000 steps at 2,000/s, whatever the episodes
+    # 1 final + 4 periodic (every 5,000 of 20,000) evaluations x 2 variants x 4 episodes of
+    # 50..1000 steps at 5,000 steps/s.
+    assert cell.eval_s == pytest.approx((5 * 2 * 4 * 50 / 5000, 5 * 2 * 4 * 1000 / 5000))
+    ddpg = next(r for r in plan.runs if r.algorithm == "ddpg" and r.env_id == "Pendulum-v1")
+    cell = estimate_cell(ddpg, Throughput(500.0, 5000.0, 200.0, 200))
+    assert cell.train_s == (30 * 200 / 500, 30 * 200 / 500)
+    # Seeds share a calibration; algorithms and envs do not.
+    keys = {calibration_key(r) for r in plan.runs}
+    assert len(keys) == 4
+
+
+def test_plan_estimate_calibrates_and_prints_cost_per_cell_and_in_total(tmp_path: Path) -> None:
+    study = tmp_path / "study.yaml"
+    ddpg = "  - name: ddpg\n    overrides: {hidden: [8], start_steps: 100, update_after: 100}\n"
+    study.write_text(STUDY.replace(ddpg, ""))
+    done = subprocess.run(
+        [sys.executable, "-m", "gppo.cli", "plan", str(study), "--estimate"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.count("calibrated ppo on ") == 2  # one per env, shared by the two seeds
+    assert "training env-steps/s" in done.stderr
+    for name in ("ppo/InvertedPendulum-v5/nominal/seed=0", "ppo/Pendulum-v1/nominal/seed=1"):
+        assert name in done.stdout
+    assert "CPU-hours" in done.stdout
+    assert "wall time on 2 worker(s)" in done.stdout
+    # An episode budget is a range; a step budget is one number.
+    pendulum_row = next(line for line in done.stdout.splitlines() if "ppo/Pendulum-v1" in line)
+    assert "-" in pendulum_row.split("│")[3]
+    assert not (tmp_path / "runs").exists()  # nothing of the study was started or written
