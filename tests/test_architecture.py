@@ -1,8 +1,15 @@
 """The layering of the package, checked on its source with ``ast``.
 
 Data flows one way (docs/design.md): the engine (envs, models, algorithms, agent, evaluation,
-checkpoint) knows nothing of studies, analysis, MLflow, Optuna, Ray or the CLI; and only
-``cli.py`` prints, everything else logs.
+checkpoint, the run core) knows nothing of studies, analysis, MLflow, Optuna, Ray or the CLI;
+and only ``cli.py`` prints, everything else logs.
+
+Inside the study package, imports only go *down*: a subpackage of ``gppo/study`` (``tuning``)
+builds on the modules beside it, so a module of ``gppo/study`` itself may not import from any of
+its subpackages. An *upward* import is one from a module to a package nested below its own, here
+any import of ``gppo.study.<subpackage>`` (or of something in it) by a module directly in
+``gppo/study/``; the subpackage's own modules may import each other and everything in
+``gppo/study/``.
 """
 
 from __future__ import annotations
@@ -87,6 +94,23 @@ ANALYSIS_FORBIDDEN = (
 )
 
 
+STUDY = PACKAGE / "study"
+#: The modules directly in gppo/study (not in a subpackage of it).
+STUDY_TOP = sorted(STUDY.glob("*.py"))
+#: The subpackages of gppo/study, as dotted module names (``gppo.study.tuning``).
+STUDY_SUBPACKAGES = tuple(
+    f"gppo.study.{p.name}" for p in sorted(STUDY.iterdir()) if (p / "__init__.py").exists()
+)
+
+
+def upward_imports(names: set[str]) -> list[str]:
+    """The names that a module directly in ``gppo/study`` may not import: those in one of its
+    subpackages (see the module docstring)."""
+    return sorted(
+        n for n in names if any(n == s or n.startswith(s + ".") for s in STUDY_SUBPACKAGES)
+    )
+
+
 def test_the_checks_see_the_engine() -> None:
     """The file lists are not empty by accident (a moved package would make the tests vacuous)."""
     names = {p.relative_to(PACKAGE).as_posix() for p in ENGINE}
@@ -94,6 +118,8 @@ def test_the_checks_see_the_engine() -> None:
     assert PACKAGE / "envs" / "make.py" in NOT_CLI
     assert PACKAGE / "analysis" / "stats.py" in ANALYSIS
     assert (PACKAGE / "cli.py").exists()
+    assert STUDY / "spec.py" in STUDY_TOP and STUDY / "tuning" / "trial.py" not in STUDY_TOP
+    assert "gppo.study.tuning" in STUDY_SUBPACKAGES
 
 
 @pytest.mark.parametrize(
@@ -116,6 +142,25 @@ def test_import_checker(source: str, module: str, expected: bool) -> None:
     """The checker itself: it catches direct, from- and relative imports, and nothing else."""
     names = imported_modules(source, module, is_package=module == "gppo")
     assert any(is_forbidden(n) for n in names) is expected
+
+
+@pytest.mark.parametrize(
+    ("source", "module", "expected"),
+    [
+        ("from gppo.study.tuning.spec import TuningSpec", "gppo.study.spec", True),
+        ("from gppo.study.tuning import trial", "gppo.study.progress", True),
+        ("import gppo.study.tuning.search", "gppo.study.runner", True),
+        ("from .tuning.job import TuningJob", "gppo.study.runner", True),
+        ("from . import tuning", "gppo.study.runner", True),
+        ("from gppo.study.tuning_spec import TuningSpec", "gppo.study.spec", False),
+        ("from gppo.study.tracking import Store", "gppo.study.runner", False),
+        ("from .plan import Plan", "gppo.study.runner", False),
+    ],
+)
+def test_upward_import_checker(source: str, module: str, expected: bool) -> None:
+    """The checker itself: an import of a study subpackage from beside it is caught, by any
+    spelling (the spec importing the tuning section from ``tuning/spec.py`` was one)."""
+    assert bool(upward_imports(imported_modules(source, module))) is expected
 
 
 def test_print_checker() -> None:
@@ -141,6 +186,15 @@ def test_analysis_reads_only_the_frames(path: Path) -> None:
         n for n in names - own if any(n == f or n.startswith(f + ".") for f in ANALYSIS_FORBIDDEN)
     )
     assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
+
+
+@pytest.mark.parametrize("path", STUDY_TOP, ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_the_study_package_imports_nothing_upward(path: Path) -> None:
+    """A module of ``gppo/study`` imports nothing from a subpackage of it (``gppo/study/tuning``),
+    not even for type checking: the subpackages build on it, not it on them."""
+    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
+    bad = upward_imports(names)
+    assert not bad, f"{path.relative_to(PACKAGE)} imports {bad} (upward)"
 
 
 @pytest.mark.parametrize("path", NOT_CLI, ids=lambda p: p.relative_to(PACKAGE).as_posix())

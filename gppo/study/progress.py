@@ -14,13 +14,23 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:  # types only: importing them loads the engine
     from gppo.study.executors import Event
-    from gppo.study.tuning.trial import TrialEvent
 
 Clock = Callable[[], float]
+
+
+class TrialStateEvent(Protocol):
+    """What :class:`TuningProgress` reads of a trial event (``gppo.study.tuning.trial``): the
+    trial's number and its state (``None``: started; ``EVALUATED``; or how it ended)."""
+
+    @property
+    def number(self) -> int: ...
+
+    @property
+    def state(self) -> str | None: ...
 
 
 @dataclass(frozen=True)
@@ -122,7 +132,7 @@ class TuningProgress:
         with self._lock:
             self.used_before = used
 
-    def update(self, event: TrialEvent) -> None:
+    def update(self, event: TrialStateEvent) -> None:
         """Take in one trial event."""
         with self._lock:
             if event.state is None:

@@ -68,7 +68,7 @@ from gppo.study.study_file import (
     read_text,
     shown,
 )
-from gppo.study.tuning.spec import TuningSpec
+from gppo.study.tuning_spec import TuningSpec
 
 #: At most this many seeds: a count is expanded into a list when the file is loaded.
 MAX_SEEDS = 1000
@@ -307,7 +307,7 @@ class StudySpec(Section):
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
     tuning: TuningSpec | None = None
-    """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning.spec`)."""
+    """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning_spec`)."""
     _source: Path | None = PrivateAttr(default=None)
 
     @property

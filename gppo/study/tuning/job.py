@@ -13,7 +13,7 @@ from typing import Any
 from gppo.errors import UsageError
 from gppo.study.plan import canonical_json
 from gppo.study.spec import EvaluationSpec, StudySpec
-from gppo.study.tuning.spec import TuningSpec
+from gppo.study.tuning_spec import TuningSpec
 
 log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ from gppo.errors import UsageError
 from gppo.study.stores import check_optuna_storage
 from gppo.study.tracking import sqlite_path
 from gppo.study.tuning.job import TuningJob
-from gppo.study.tuning.spec import CategoricalParam, FloatParam, IntParam, TuningSpec
+from gppo.study.tuning_spec import CategoricalParam, FloatParam, IntParam, TuningSpec
 
 log = logging.getLogger(__name__)
 
