@@ -5,14 +5,14 @@ The grid: PPO (defaults) on InvertedPendulum-v5, 3 seeds x 20k steps, final eval
 deterministic episodes, no periodic evaluation. Each round runs it twice, alternating which goes
 first:
 
-- (a) direct: ``gppo.algorithms.train`` then ``gppo.evaluation.evaluate`` for each run,
-  sequentially in this process, nothing recorded;
+- (a) direct: the run core (``gppo.run_core.execute``: train, then the final evaluation) for
+  each run, sequentially in this process, nothing recorded;
 - (b) runner: ``gppo.study.runner.run_study`` with ``LocalExecutor(workers=1)`` and a fresh
   sqlite store: one spawned worker process, one MLflow child run per cell (params, batched
   metrics, config, evaluation CSV, checkpoint, log), the parent run, the lock and the skip check.
 
-Both do exactly the same training and evaluation (the calls of (a) are built from the plan's
-``RunSpec`` s, as the worker builds its own). Printed per round: the wall time of each and
+Both do exactly the same training and evaluation (the worker calls the same run core on the
+same ``RunSpec`` s). Printed per round: the wall time of each and
 (b)/(a) - 1. Then (b) is split into the time inside the cells (``RunOutcome.seconds``: training,
 evaluation and the tracking calls of each run) and the fixed cost around them (spawning the
 worker and the Manager, importing torch and MLflow there, creating the sqlite schema), because
@@ -32,10 +32,7 @@ from pathlib import Path
 
 import yaml
 
-from gppo.algorithms import Budget, train
-from gppo.envs import parse_perturbation
-from gppo.evaluation import evaluate
-from gppo.study.cell import EVAL_SEED_OFFSET
+from gppo.run_core import execute
 from gppo.study.executors import Event, LocalExecutor
 from gppo.study.plan import Plan, expand
 from gppo.study.runner import run_study
@@ -65,22 +62,7 @@ def direct(plan: Plan) -> float:
     """(a): every run of ``plan`` trained and evaluated in this process; wall seconds."""
     started = time.perf_counter()
     for run in plan.runs:
-        env = run.env_spec()
-        _, result = train(
-            run.algorithm,
-            env,
-            run.seed,
-            Budget(run.budget_amount, run.budget_unit),
-            run.config,
-        )
-        for text in run.eval_perturbations:
-            evaluate(
-                result.agent,
-                env.with_perturbation(parse_perturbation(text)),
-                run.evaluation.episodes,
-                run.evaluation.deterministic,
-                seed=run.seed + EVAL_SEED_OFFSET,
-            )
+        execute(run.run_plan())  # the run core alone: no MLflow, no worker processes
     return time.perf_counter() - started
 
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import os
 import signal
 import sys
@@ -19,12 +17,12 @@ from typing import Any, NoReturn
 import yaml
 from rich.console import Console
 
-from gppo.algorithms import ALGORITHMS, Budget, Checkpointing, Progress, get_algorithm, train
-from gppo.checkpoint import load_training_state, save_checkpoint, save_training_state
-from gppo.envs import EnvSpec, check_env_id, make_env, parse_perturbation
+from gppo.algorithms import ALGORITHMS, Budget, Checkpointing, Progress, get_algorithm
+from gppo.envs import EnvSpec, parse_perturbation
 from gppo.errors import NumericalError, UsageError
-from gppo.evaluation import evaluate
 from gppo.folders import check_writable
+from gppo.run_core import EvaluationPlan, RunHooks, RunPlan, execute
+from gppo.run_folder import RESULT_FILES, RunFolder
 
 # No markup (labels contain brackets), no wrapping (an error is one line, whatever the width).
 out = Console(
@@ -72,13 +70,6 @@ class ProgressPrinter:
         )
 
 
-def _write_csv(path: Path, header: Sequence[str], rows: Any) -> None:
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(header)
-        writer.writerows(rows)
-
-
 #: The ``train`` options a resumed run takes from the run it continues (``train_args.json``).
 TRAIN_ARGS = (
     "algo", "env", "seed", "steps", "episodes", "perturb", "eval_perturb", "eval_episodes",
@@ -102,16 +93,7 @@ def _train_args(args: argparse.Namespace) -> argparse.Namespace:
              if getattr(args, n) is not None]  # fmt: skip
     if given:
         raise UsageError(f"--resume continues a run with its own options; drop {', '.join(given)}")
-    saved_path = Path(args.resume) / "train_args.json"
-    try:
-        saved = json.loads(saved_path.read_text())
-    except FileNotFoundError:
-        raise UsageError(
-            f"--resume {args.resume}: no train_args.json there (not the --out folder of a "
-            "gppo-study train run)"
-        ) from None
-    except (OSError, ValueError) as error:
-        raise UsageError(f"--resume: cannot read {saved_path}: {error}") from None
+    saved = RunFolder(Path(args.resume)).read_options(f"--resume {args.resume}")
     resumed = argparse.Namespace(**vars(args))
     for name in TRAIN_ARGS:
         setattr(resumed, name, saved[name])
@@ -120,99 +102,49 @@ def _train_args(args: argparse.Namespace) -> argparse.Namespace:
 
 def cmd_train(args: argparse.Namespace) -> int:
     args = _train_args(args)
-    check_env_id(args.env)
     entry = get_algorithm(args.algo)
     budget = (
         Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
     )
     perturbation = parse_perturbation(args.perturb)
-    eval_perturbations = [parse_perturbation(p) for p in (args.eval_perturb or [args.perturb])]
-    overrides = _parse_overrides(args.set or [])
-    entry.make_config(overrides)  # validate everything before training or writing anything
-    for p in {perturbation, *eval_perturbations}:
-        make_env(args.env, p).close()
-    env = EnvSpec(args.env, perturbation, args.num_envs or entry.default_num_envs)
+    plan = RunPlan(
+        args.algo,
+        EnvSpec(args.env, perturbation, args.num_envs or entry.default_num_envs),
+        args.seed,
+        budget,
+        EvaluationPlan(
+            tuple(parse_perturbation(p) for p in (args.eval_perturb or [args.perturb])),
+            args.eval_episodes,
+            deterministic=not args.stochastic,
+        ),
+        _parse_overrides(args.set or []),
+        args.device,
+        args.threads,
+    )
+    plan.check()  # everything, before training or writing anything
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
     check_writable(out_dir, "--out")
-    state_path = out_dir / "state.pt"
-    resume_from = None
-    if args.resume is not None:
-        if not state_path.exists():
-            raise UsageError(f"--resume {args.resume}: no saved training state (state.pt) there")
-        resume_from = load_training_state(state_path)
-    label = f"{args.algo} {env.name} seed {args.seed}"
+    folder = RunFolder(out_dir)
+    resume_from = folder.load_state(f"--resume {args.resume}") if args.resume else None
+    label = f"{args.algo} {plan.env.name} seed {args.seed}"
     where = f"from env step {resume_from['env_steps']:,} " if resume_from else ""
     out.print(f"training {label} for {budget} {where}-> {out_dir}")
     options = {name: getattr(args, name) for name in TRAIN_ARGS} | {"out": str(out_dir)}
 
     def save(state: dict[str, Any]) -> None:
-        # The run's options go beside its first state: what --resume needs to continue it.
-        if not (out_dir / "train_args.json").exists():
-            out_dir.mkdir(parents=True, exist_ok=True)
-            (out_dir / "train_args.json").write_text(json.dumps(options, indent=2) + "\n")
-        save_training_state(state_path, state)
+        folder.save_state(state, options)
 
     checkpointing = Checkpointing(
         save if args.checkpoint_every else None, args.checkpoint_every or 1, 300.0, resume_from
     )
-    config, result = train(
-        args.algo,
-        env,
-        args.seed,
-        budget,
-        overrides,
-        ProgressPrinter(label, budget),
-        args.device,
-        args.threads,
-        checkpointing,
-    )
-    save_checkpoint(out_dir / "checkpoint.pt", args.algo, config, env, args.seed, result)
-    _write_csv(
-        out_dir / "training_episodes.csv",
-        ["episode", "return", "length"],
-        (
-            (i, r, n)
-            for i, (r, n) in enumerate(
-                zip(result.episode_returns, result.episode_lengths, strict=True)
-            )
-        ),
-    )
-    rows: list[tuple[str, int, float, int]] = []
-    for p in eval_perturbations:
-        ev = evaluate(
-            result.agent,
-            env.with_perturbation(p),
-            args.eval_episodes,
-            deterministic=not args.stochastic,
-            seed=args.seed + 10_000,
-        )
+    output = execute(plan, RunHooks(progress=ProgressPrinter(label, budget)), checkpointing)
+    for ev in output.evaluations:
         out.print(
             f"evaluation on {ev.env.name}: {ev.mean:.1f} +/- {ev.std:.1f} "
             f"over {len(ev.returns)} episodes"
         )
-        rows.extend(
-            (str(p), i, r, n) for i, (r, n) in enumerate(zip(ev.returns, ev.lengths, strict=True))
-        )
-    _write_csv(out_dir / "evaluation.csv", ["perturbation", "episode", "return", "length"], rows)
-    (out_dir / "run.json").write_text(
-        json.dumps(
-            {
-                "algorithm": args.algo,
-                "env": env.env_id,
-                "perturbation": str(perturbation),
-                "num_envs": env.num_envs,
-                "seed": args.seed,
-                "budget": str(budget),
-                "env_steps": result.env_steps,
-                "episodes": result.episodes,
-                "config": {k: v for k, v in vars(config).items()},
-            },
-            indent=2,
-        )
-        + "\n"
-    )
-    state_path.unlink(missing_ok=True)  # finished: checkpoint.pt is the result
-    out.print(f"wrote {out_dir}/checkpoint.pt, evaluation.csv, training_episodes.csv, run.json")
+    folder.write_results(output)
+    out.print(f"wrote {out_dir}/{', '.join(RESULT_FILES)}")
     return 0
 
 

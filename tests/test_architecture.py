@@ -23,7 +23,15 @@ import gppo
 
 PACKAGE = Path(gppo.__file__).resolve().parent
 ENGINE_DIRS = ("envs", "models", "algorithms")
-ENGINE_FILES = ("agent.py", "evaluation.py", "checkpoint.py", "errors.py", "__init__.py")
+ENGINE_FILES = (
+    "agent.py",
+    "evaluation.py",
+    "checkpoint.py",
+    "errors.py",
+    "run_core.py",
+    "run_folder.py",
+    "__init__.py",
+)
 FORBIDDEN = ("mlflow", "optuna", "ray", "gppo.study", "gppo.analysis", "gppo.cli")
 
 
@@ -114,11 +122,18 @@ def upward_imports(names: set[str]) -> list[str]:
 def test_the_checks_see_the_engine() -> None:
     """The file lists are not empty by accident (a moved package would make the tests vacuous)."""
     names = {p.relative_to(PACKAGE).as_posix() for p in ENGINE}
-    assert {"algorithms/ppo.py", "envs/make.py", "models/mlp.py", "checkpoint.py"} <= names
+    assert {
+        "algorithms/ppo.py",
+        "envs/make.py",
+        "models/mlp.py",
+        "checkpoint.py",
+        "run_core.py",
+    } <= names
     assert PACKAGE / "envs" / "make.py" in NOT_CLI
     assert PACKAGE / "analysis" / "stats.py" in ANALYSIS
     assert (PACKAGE / "cli.py").exists()
-    assert STUDY / "spec.py" in STUDY_TOP and STUDY / "tuning" / "trial.py" not in STUDY_TOP
+    assert STUDY / "spec.py" in STUDY_TOP
+    assert STUDY / "tuning" / "trial.py" not in STUDY_TOP
     assert "gppo.study.tuning" in STUDY_SUBPACKAGES
 
 

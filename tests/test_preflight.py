@@ -328,9 +328,10 @@ def test_a_store_left_by_a_crash_inside_a_write_is_not_refused(
     uri = f"sqlite:///{db}"
     check_tracking_store(uri)
     store = Store(uri)
-    (experiment,) = store.client.search_experiments(filter_string="name = 'pre'")
-    runs = store.client.search_runs([experiment.experiment_id])
-    assert len(store.client.get_metric_history(runs[0].info.run_id, "m")) == 20  # rolled back
+    experiment = store.find_experiment("pre")
+    assert experiment is not None
+    runs = store.runs(str(experiment.experiment_id))
+    assert len(store.metric_history(runs[0].info.run_id, "m")) == 20  # rolled back
 
 
 def test_an_empty_file_is_a_new_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

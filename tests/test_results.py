@@ -21,11 +21,10 @@ import pytest
 from mlflow.entities import Metric
 
 from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
-from gppo.study.cell import TrackingContext, flatten, run_tags
 from gppo.study.plan import RunSpec, expand
 from gppo.study.results import gravity_scale, load_results, resolve_store, study_hash
 from gppo.study.spec import load_study
-from gppo.study.tracking import ROLE, Store, metric_key
+from gppo.study.tracking import Store, cell_tags, flatten, metric_key, study_tags
 
 #: How good each algorithm is in the synthetic data (mean final return as a fraction of 1000).
 _SKILL = {"gppo": 0.8, "ppo": 0.6, "ddpg": 0.4}
@@ -130,28 +129,24 @@ def write_synthetic_study(
     store = Store(spec.tracking_uri)
     artifacts = (Path(spec.output).resolve() / "artifacts").as_uri()
     experiment = store.experiment(spec.name, artifacts)
-    parent = store.client.create_run(experiment, tags={ROLE: "study"}, run_name=spec.name)
     provenance = {"git_commit": "0" * 40, "git_dirty": "False", "study": spec.name}
-    context = TrackingContext(store.uri, experiment, parent.info.run_id, provenance)
+    parent = store.create_run(experiment, study_tags(provenance), spec.name)
     for run in plan.runs:
         if run.name in skip:
             continue
-        created = store.client.create_run(
-            experiment, tags=run_tags(run, context), run_name=run.name
-        )
-        run_id = created.info.run_id
+        run_id = store.create_run(experiment, cell_tags(run, parent, provenance), run.name)
         metrics, evaluation, _ = _run_data(run, train_episodes, curve_points)
         spec_dict = run.to_dict()
         params = flatten("", {"config": run.config, "budget": spec_dict["budget"]})
         if run.name in fail:
             store.log_batch(run_id, metrics[: train_episodes // 2], params)
-            store.client.set_terminated(run_id, "FAILED")
+            store.terminate(run_id, "FAILED")
             continue
         store.log_batch(run_id, metrics, params)
-        store.client.log_text(run_id, json.dumps(spec_dict), "config.json")
-        store.client.log_text(run_id, evaluation, "evaluation.csv")
-        store.client.set_terminated(run_id, "FINISHED")
-    store.client.set_terminated(parent.info.run_id, "FINISHED")
+        store.log_text(run_id, json.dumps(spec_dict), "config.json")
+        store.log_text(run_id, evaluation, "evaluation.csv")
+        store.terminate(run_id, "FINISHED")
+    store.terminate(parent, "FINISHED")
     return path
 
 

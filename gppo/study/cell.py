@@ -1,4 +1,4 @@
-"""One grid cell: train, evaluate, and record everything in its MLflow child run.
+"""One grid cell: its run (:mod:`gppo.run_core`), recorded in its MLflow child run.
 
 :func:`execute_run` is what an executor calls in a worker process (or a Ray task). It never
 raises for a failing run: an exception, a NaN or an env error marks the run FAILED, with the
@@ -12,54 +12,38 @@ import csv
 import io
 import json
 import logging
-import platform
 import tempfile
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mlflow.exceptions import MlflowException
-
-from gppo.algorithms import Checkpointing, Progress, train
-from gppo.checkpoint import save_checkpoint
-from gppo.evaluation import EvalResult, evaluate
+from gppo.algorithms import Checkpointing, Progress
+from gppo.evaluation import EvalResult
+from gppo.run_core import RunHooks, execute
 from gppo.study.plan import RunSpec
-from gppo.study.provenance import package_versions
+from gppo.study.session import TrackingContext
 from gppo.study.states import StateMarker, StatePolicy, read_marker
 from gppo.study.states import load as load_state
 from gppo.study.states import remove as remove_state
 from gppo.study.states import save as save_state
 from gppo.study.tracking import (
     HASH,
-    TAG_PREFIX,
+    PARENT,
     MetricBuffer,
     RunTracker,
     Store,
+    cell_tags,
+    flatten,
     logged_points,
     metric_key,
+    role_filter,
     shared_store,
 )
 
 log = logging.getLogger(__name__)
-
-#: Offset between a run's training seed and its evaluation seeds: evaluation episodes never
-#: reuse the training env's reset seeds.
-EVAL_SEED_OFFSET = 10_000
-
-
-@dataclass(frozen=True)
-class TrackingContext:
-    """Where a worker records its run: the store, the experiment, the study's parent run, and
-    where (and how often) runs save their resumable training state (``None``: they do not)."""
-
-    uri: str
-    experiment_id: str
-    parent_run_id: str
-    provenance: Mapping[str, str]
-    states: StatePolicy | None = None
 
 
 @dataclass(frozen=True)
@@ -79,69 +63,7 @@ class RunOutcome:
     final_returns: Mapping[str, float] = field(default_factory=dict)
 
 
-def flatten(prefix: str, value: Any) -> dict[str, Any]:
-    """Nested dicts as dotted keys: ``{"a": {"b": 1}} -> {"a.b": 1}`` (MLflow params)."""
-    if isinstance(value, Mapping):
-        out: dict[str, Any] = {}
-        for k, v in value.items():
-            out |= flatten(f"{prefix}.{k}" if prefix else str(k), v)
-        return out
-    return {prefix: value}
-
-
-class EvaluationSchedule:
-    """When a periodic evaluation is due: ``every`` env steps (never when ``None``), counted
-    from the last one, and only on a report that carries an agent to evaluate."""
-
-    def __init__(self, every: int | None) -> None:
-        self.every = every
-        self.next_at = every or 0
-
-    def restart(self) -> None:
-        """Start counting again from step 0 (the next training run)."""
-        self.next_at = self.every or 0
-
-    def due(self, progress: Progress) -> bool:
-        """Whether to evaluate on ``progress``; if so, the next evaluation is scheduled."""
-        if not self.every or progress.agent is None or progress.env_steps < self.next_at:
-            return False
-        self.next_at = progress.env_steps + self.every
-        return True
-
-
-class PeriodicEvaluator:
-    """Evaluates the live agent every ``every`` env steps on each evaluation variant."""
-
-    def __init__(self, run: RunSpec, buffer: MetricBuffer) -> None:
-        self.run, self.buffer = run, buffer
-        self.schedule = EvaluationSchedule(run.evaluation.every)
-
-    def __call__(self, progress: Progress, /) -> None:
-        if not self.schedule.due(progress):
-            return
-        assert progress.agent is not None  # due() only on reports that carry one
-        for text in self.run.eval_perturbations:
-            result = evaluate(
-                progress.agent,
-                self.run.env_spec(text),
-                self.run.evaluation.periodic_episodes,
-                self.run.evaluation.deterministic,
-                seed=self.run.seed + EVAL_SEED_OFFSET,
-            )
-            self.buffer.add(
-                metric_key("eval", text, "return_mean"), result.mean, progress.env_steps
-            )
-
-
-def _callbacks(*fns: Callable[[Progress], None]) -> Callable[[Progress], None]:
-    def call(progress: Progress, /) -> None:
-        for fn in fns:
-            fn(progress)
-
-    return call
-
-
-def _evaluation_csv(results: list[EvalResult]) -> str:
+def _evaluation_csv(results: Sequence[EvalResult]) -> str:
     out = io.StringIO()
     writer = csv.writer(out)
     writer.writerow(["perturbation", "episode", "return", "length"])
@@ -151,31 +73,12 @@ def _evaluation_csv(results: list[EvalResult]) -> str:
     return out.getvalue()
 
 
-def run_tags(run: RunSpec, context: TrackingContext) -> dict[str, str]:
-    """The tags that identify a child run and say what produced it."""
-    return {
-        "mlflow.parentRunId": context.parent_run_id,
-        f"{TAG_PREFIX}role": "cell",
-        f"{TAG_PREFIX}algorithm": run.algorithm,
-        f"{TAG_PREFIX}env": run.env_id,
-        f"{TAG_PREFIX}perturbation": run.perturbation,
-        f"{TAG_PREFIX}seed": str(run.seed),
-        f"{TAG_PREFIX}config_hash": run.config_hash,
-        **{f"{TAG_PREFIX}{k}": v for k, v in context.provenance.items()},
-        **{f"{TAG_PREFIX}version.{k}": v for k, v in package_versions().items()},
-        f"{TAG_PREFIX}python": platform.python_version(),
-    }
-
-
 def _resumable_run(store: Store, run: RunSpec, states: StatePolicy | None) -> str | None:
     """The MLflow run to continue for ``run``: the one its saved state belongs to, if that run
     is still this cell's and unfinished. A state of a deleted or finished run is dropped."""
     if states is None or (marker := read_marker(states.folder, run.config_hash)) is None:
         return None
-    try:
-        previous = store.call(store.client.get_run, marker.run_id)
-    except MlflowException:
-        previous = None
+    previous = store.get_run(marker.run_id)
     if (
         previous is None
         or previous.info.lifecycle_stage != "active"
@@ -187,6 +90,19 @@ def _resumable_run(store: Store, run: RunSpec, states: StatePolicy | None) -> st
     return marker.run_id
 
 
+def _earlier_attempt(store: Store, run: RunSpec, context: TrackingContext) -> str | None:
+    """A run of this cell that an earlier attempt in this session left RUNNING before it saved
+    a state (a Ray task retried after its node died): it is continued from step 0, not
+    duplicated. The session deleted every unfinished run of the cell before it started the
+    cell (bar the one its state belongs to), so a RUNNING run of the cell under the session's
+    parent run can only be such an attempt."""
+    found = store.runs(
+        context.experiment_id, role_filter("cell", running=True, config_hash=run.config_hash)
+    )
+    mine = [r for r in found if r.data.tags.get(PARENT) == context.parent_run_id]
+    return str(max(mine, key=lambda r: r.info.start_time or 0).info.run_id) if mine else None
+
+
 def execute_run(
     run: RunSpec,
     context: TrackingContext,
@@ -194,25 +110,25 @@ def execute_run(
 ) -> RunOutcome:
     """Train and evaluate one grid cell, recording it as a child run; see the module docstring.
 
-    If the cell has a saved training state (``context.states``) whose run was killed, that run
-    is reopened and training continues from the state, exactly as it would have gone on; points
-    it had already logged are not logged again. ``on_progress(name, done, total)`` (optional)
-    hears of training progress in the budget's unit, for the runner's live display.
+    The run itself is :func:`gppo.run_core.execute`; this records what it reports. If the cell
+    has a saved training state (``context.states``) whose run was killed, that run is reopened
+    and training continues from the state, exactly as it would have gone on; points it had
+    already logged are not logged again. An attempt that died before its first state (a
+    retried Ray task) leaves a RUNNING run that the next attempt reopens and trains again
+    from step 0, again without logging a point twice: one MLflow run per cell.
+    ``on_progress(name, done, total)`` (optional) hears of training progress in the budget's
+    unit, for the runner's live display.
     """
     started = time.perf_counter()
     store = shared_store(context.uri)
     resumed_id = _resumable_run(store, run, context.states)
-    if resumed_id is not None:
-        store.call(store.client.update_run, resumed_id, status="RUNNING")
-        run_id = resumed_id
+    reopened_id = resumed_id or _earlier_attempt(store, run, context)
+    if reopened_id is not None:
+        store.reopen(reopened_id)
+        run_id = reopened_id
     else:
-        mlflow_run = store.call(
-            store.client.create_run,
-            context.experiment_id,
-            tags=run_tags(run, context),
-            run_name=run.name,
-        )
-        run_id = mlflow_run.info.run_id
+        tags = cell_tags(run, context.parent_run_id, context.provenance)
+        run_id = store.create_run(context.experiment_id, tags, run.name)
     handler, log_buffer = _capture_logs()
     buffer: MetricBuffer | None = None
     try:
@@ -230,55 +146,43 @@ def execute_run(
                 },
             ),
         )
-        store.call(store.client.log_text, run_id, json.dumps(spec, indent=2), "config.json")
+        store.log_text(run_id, json.dumps(spec, indent=2), "config.json")
         state = None
         if resumed_id is not None:
             assert context.states is not None
             state = load_state(context.states.folder, run.config_hash)
             log.info("run %s resumes at env step %d", run.name, state["env_steps"])
-        already = logged_points(store, run_id) if resumed_id is not None else None
+        # What the reopened run logged before is recomputed exactly: not logged twice.
+        already = logged_points(store, run_id) if reopened_id is not None else None
         buffer = MetricBuffer(store, run_id, already_logged=already)
-        env, budget = run.env_spec(), run.budget
+        budget, tracker, metrics = run.budget, RunTracker(buffer), buffer
 
-        def report(progress: Progress, /) -> None:
+        def progress(report: Progress, /) -> None:
+            tracker(report)
             if on_progress is not None:
-                done = progress.env_steps if budget.unit == "steps" else progress.episodes
+                done = report.env_steps if budget.unit == "steps" else report.episodes
                 on_progress(run.name, done, budget.amount)
 
-        evaluator = PeriodicEvaluator(run, buffer)
-        if state is not None:  # the schedule as it stood when the state was saved
-            evaluator.schedule.next_at = int(state["cell"]["eval_next_at"])
-        callback = _callbacks(RunTracker(buffer), evaluator, report)
-        checkpointing = _checkpointing(run, run_id, context.states, evaluator, state)
-        config, result = train(
-            run.algorithm, env, run.seed, budget, run.config, callback,
-            checkpointing=checkpointing,
-        )  # fmt: skip
-        results = []
-        for text in run.eval_perturbations:
-            res = evaluate(
-                result.agent,
-                run.env_spec(text),
-                run.evaluation.episodes,
-                run.evaluation.deterministic,
-                seed=run.seed + EVAL_SEED_OFFSET,
-            )
-            results.append(res)
+        def periodic(report: Progress, results: Sequence[EvalResult]) -> None:
+            for text, res in zip(run.eval_perturbations, results, strict=True):
+                metrics.add(metric_key("eval", text, "return_mean"), res.mean, report.env_steps)
+
+        checkpointing = _checkpointing(run, run_id, context.states, buffer, state)
+        output = execute(run.run_plan(), RunHooks(progress, periodic), checkpointing)
+        results, steps = output.evaluations, output.result.env_steps
+        for text, res in zip(run.eval_perturbations, results, strict=True):
             for stat, value in (
                 ("return_mean", res.mean),
                 ("return_std", res.std),
                 ("length_mean", float(res.lengths.mean())),
             ):
-                buffer.add(metric_key("final", text, stat), value, result.env_steps)
-        buffer.add("train/env_steps", result.env_steps, result.env_steps)
-        buffer.add("train/total_episodes", result.episodes, result.env_steps)
+                buffer.add(metric_key("final", text, stat), value, steps)
+        buffer.add("train/env_steps", steps, steps)
+        buffer.add("train/total_episodes", output.result.episodes, steps)
         buffer.close()
-        store.call(store.client.log_text, run_id, _evaluation_csv(results), "evaluation.csv")
+        store.log_text(run_id, _evaluation_csv(results), "evaluation.csv")
         with tempfile.TemporaryDirectory() as tmp:
-            path = save_checkpoint(
-                Path(tmp) / "checkpoint.pt", run.algorithm, config, env, run.seed, result
-            )
-            store.call(store.client.log_artifact, run_id, str(path))
+            store.log_artifact(run_id, output.save_checkpoint(Path(tmp) / "checkpoint.pt"))
         if context.states is not None:
             remove_state(context.states.folder, run.config_hash)
         status, error = "FINISHED", None
@@ -314,20 +218,18 @@ def _checkpointing(
     run: RunSpec,
     run_id: str,
     states: StatePolicy | None,
-    evaluator: PeriodicEvaluator,
+    buffer: MetricBuffer,
     state: dict[str, Any] | None,
 ) -> Checkpointing | None:
-    """Save the cell's training state on the study's schedule (with what the cell itself must
-    carry over: its evaluation schedule), and resume from ``state`` if given. Every metric point
-    logged so far is written to the store first: a resumed run recomputes only what comes after
-    its state."""
+    """Save the cell's training state on the study's schedule, with a marker naming its MLflow
+    run, and resume from ``state`` if given. Every metric point logged so far is written to the
+    store first: a resumed run recomputes only what comes after its state."""
     if states is None:
         return None
     Path(states.folder).mkdir(parents=True, exist_ok=True)
 
     def save(engine_state: dict[str, Any]) -> None:
-        evaluator.buffer.sync()
-        engine_state["cell"] = {"eval_next_at": evaluator.schedule.next_at}
+        buffer.sync()
         marker = StateMarker(run_id, run.name, int(engine_state["env_steps"]))
         save_state(states.folder, run.config_hash, marker, engine_state)
 
@@ -367,8 +269,8 @@ def _finish(
     """Upload the log (and traceback), then mark the run terminated with ``status``."""
     logging.getLogger("gppo").removeHandler(handler)
     try:
-        store.call(store.client.log_text, run_id, log_buffer.getvalue(), "run.log")
+        store.log_text(run_id, log_buffer.getvalue(), "run.log")
         if tb is not None:
-            store.call(store.client.log_text, run_id, tb, "traceback.txt")
+            store.log_text(run_id, tb, "traceback.txt")
     finally:
-        store.call(store.client.set_terminated, run_id, status)
+        store.terminate(run_id, status)

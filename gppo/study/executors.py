@@ -1,28 +1,27 @@
 """Executors: where the grid's runs execute. Local processes, or tasks on a Ray cluster.
 
 Both take the same :class:`~gppo.study.plan.RunSpec` s and call the same
-:func:`~gppo.study.runner.execute_run`, and both report through the same events so that the
+:func:`~gppo.study.cell.execute_run`, and both report through the same events so that the
 runner's display and summary do not care which one ran the work.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import queue
-import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from gppo.errors import UsageError
-from gppo.study.cell import RunOutcome, TrackingContext, execute_run
+from gppo.study.cell import RunOutcome, execute_run
 from gppo.study.plan import RunSpec
+from gppo.study.session import TrackingContext
 from gppo.study.spec import StudySpec
+from gppo.study.workers import run_in_workers, worker_queue
 
 #: The install that brings Ray, as the README gives it.
 RAY_INSTALL = "pip install -c constraints.txt -e .[ray]"
@@ -48,43 +47,19 @@ class Executor(Protocol):
     ) -> list[RunOutcome]: ...
 
 
-_updates: Any = None  # the worker's end of the runner's event queue (set by init_worker)
-
-
-def init_worker(updates: Any) -> None:
-    """Worker initializer: keep the event queue; on Linux, die with the runner.
-
-    The queue comes through the initializer because a multiprocessing queue can only be handed
-    to a process as it starts (no Manager process that a ``kill -9`` would orphan). Asking the
-    kernel to SIGKILL the worker when its parent dies means a killed runner leaves no worker
-    training an orphaned run: the run stays RUNNING and the next runner reruns it as stale.
-    """
-    global _updates
-    _updates = updates
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-
-
-def worker_queue() -> Any:
-    """In a worker started with :func:`init_worker`: its end of the parent's event queue."""
-    return _updates
-
-
 def _local_worker(run: RunSpec, context: TrackingContext) -> RunOutcome:
     """A worker process: one torch thread (set by ``train``), progress into the queue."""
-    _updates.put(Event(run.name, "started"))
+    updates = worker_queue()
+    updates.put(Event(run.name, "started"))
 
     def progress(name: str, done: int, total: int) -> None:
-        _updates.put(Event(name, "progress", done, total))
+        updates.put(Event(name, "progress", done, total))
 
     return execute_run(run, context, progress)
 
 
 class LocalExecutor:
-    """Each run in its own process, ``workers`` at a time (spawned: no state leaks in)."""
+    """Each run in its own process, ``workers`` at a time (:mod:`gppo.study.workers`)."""
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
@@ -92,32 +67,17 @@ class LocalExecutor:
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
     ) -> list[RunOutcome]:
-        ctx = multiprocessing.get_context("spawn")
         outcomes: list[RunOutcome] = []
-        updates = ctx.Queue()
-        pool = ProcessPoolExecutor(
-            self.workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
-        )
-        runs_of: dict[Future[RunOutcome], RunSpec] = {
-            pool.submit(_local_worker, r, context): r for r in runs
-        }
-        pending = set(runs_of)
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                _drain(updates, events)
-                for future in done:
-                    try:
-                        outcome = future.result()
-                    except BrokenProcessPool as error:
-                        outcome = _worker_died(runs_of[future], error)
-                    outcomes.append(outcome)
-                    events(Event(outcome.name, "ended", outcome=outcome))
-        except BaseException:
-            interrupt_pool(pool)
-            raise
-        pool.shutdown()
-        _drain(updates, events)
+
+        def ended(index: int, future: Future[RunOutcome]) -> None:
+            try:
+                outcome = future.result()
+            except BrokenProcessPool as error:
+                outcome = _worker_died(runs[index], error)
+            outcomes.append(outcome)
+            events(Event(outcome.name, "ended", outcome=outcome))
+
+        run_in_workers([(_local_worker, (r, context)) for r in runs], self.workers, events, ended)
         return outcomes
 
 
@@ -133,33 +93,6 @@ def _worker_died(run: RunSpec, error: BrokenProcessPool) -> RunOutcome:
         seconds=0.0,
         error=f"a worker process died before the run ended ({error})",
     )
-
-
-def interrupt_pool(pool: ProcessPoolExecutor, grace: float = 15.0) -> None:
-    """Stop a pool whose runner is being interrupted, letting each worker mark its run KILLED.
-
-    Queued runs are cancelled; running workers get SIGINT (a KeyboardInterrupt in
-    ``execute_run``, which records KILLED), ``grace`` seconds to finish that, then SIGKILL.
-    """
-    # ProcessPoolExecutor has no public handle on its workers; _processes is stable since 3.2.
-    processes = list(getattr(pool, "_processes", {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        if proc.is_alive():
-            os.kill(proc.pid, signal.SIGINT)
-    deadline = time.monotonic() + grace
-    for proc in processes:
-        proc.join(max(deadline - time.monotonic(), 0.0))
-        if proc.is_alive():
-            proc.kill()
-
-
-def _drain(updates: Any, events: EventSink) -> None:
-    while True:
-        try:
-            events(updates.get_nowait())
-        except queue.Empty:
-            return
 
 
 def make_executor(spec: StudySpec, workers: int | None = None) -> Executor:

@@ -24,6 +24,7 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.registry import get_algorithm
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
+from gppo.run_core import EvaluationPlan, RunPlan
 from gppo.study.spec import EvaluationSpec, StudySpec
 
 #: Part of every hash: bump it when the meaning of a run's identity changes, so that old
@@ -111,6 +112,24 @@ class RunSpec:
         """The engine's env spec for training (default) or under another ``perturbation``."""
         text = self.perturbation if perturbation is None else perturbation
         return EnvSpec(self.env_id, parse_perturbation(text), self.num_envs)
+
+    def run_plan(self) -> RunPlan:
+        """The cell as the run core takes it (:class:`gppo.run_core.RunPlan`)."""
+        evaluation = self.evaluation
+        return RunPlan(
+            self.algorithm,
+            self.env_spec(),
+            self.seed,
+            self.budget,
+            EvaluationPlan(
+                tuple(parse_perturbation(text) for text in self.eval_perturbations),
+                evaluation.episodes,
+                evaluation.deterministic,
+                evaluation.every,
+                evaluation.periodic_episodes,
+            ),
+            self.config,
+        )
 
 
 def canonical_json(value: Any) -> str:

@@ -44,7 +44,15 @@ from gppo.errors import UsageError
 from gppo.study.plan import Plan, RunSpec, canonical_json
 from gppo.study.provenance import git_provenance, package_versions
 from gppo.study.spec import StudySpec
-from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, metric_key, sqlite_path
+from gppo.study.tracking import (
+    HASH,
+    Store,
+    metric_key,
+    role_filter,
+    run_tag,
+    run_versions,
+    sqlite_path,
+)
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +135,7 @@ class _Reader:
 
     def history(self, run: Run, key: str) -> list[tuple[int, int, float]]:
         """``(step, timestamp, value)`` of every point of a metric, in logging order."""
-        points = self.store.call(self.store.client.get_metric_history, run.info.run_id, key)
+        points = self.store.metric_history(run.info.run_id, key)
         return sorted((int(m.step), int(m.timestamp), float(m.value)) for m in points)
 
     def artifact_text(self, run: Run, name: str) -> str | None:
@@ -137,10 +145,8 @@ class _Reader:
             if local is not None:
                 return (local / name).read_text(encoding="utf-8")
             with tempfile.TemporaryDirectory() as tmp:
-                path = self.store.call(
-                    self.store.client.download_artifacts, run.info.run_id, name, tmp
-                )
-                return Path(path).read_text(encoding="utf-8")
+                path = self.store.download_artifact(run.info.run_id, name, tmp)
+                return path.read_text(encoding="utf-8")
         except Exception as err:  # a missing or unreadable artifact costs its rows, not the report
             log.debug("cannot read %s of run %s: %s", name, run.info.run_id, err)
             return None
@@ -252,12 +258,10 @@ def _concat(frames: Sequence[pd.DataFrame], columns: Sequence[str]) -> pd.DataFr
 
 
 def _versions(picked: Sequence[Run]) -> dict[str, list[str]]:
-    prefix = f"{TAG_PREFIX}version."
     out: dict[str, set[str]] = {}
     for run in picked:
-        for tag, value in run.data.tags.items():
-            if tag.startswith(prefix):
-                out.setdefault(tag[len(prefix) :], set()).add(value)
+        for package, version in run_versions(run).items():
+            out.setdefault(package, set()).add(version)
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
@@ -265,7 +269,7 @@ def _provenance(
     spec: StudySpec, plan: Plan, uri: str, cells: pd.DataFrame, picked: Sequence[Run]
 ) -> dict[str, Any]:
     def tag_values(name: str) -> list[str]:
-        return sorted({r.data.tags.get(f"{TAG_PREFIX}{name}", "unknown") for r in picked})
+        return sorted({run_tag(r, name, "unknown") for r in picked})
 
     return {
         "study": spec.name,
@@ -315,11 +319,11 @@ def load_results(
     store: Store | None = None
     if db is None or db.is_file():
         store = Store(uri)
-        experiment = store.call(store.client.get_experiment_by_name, spec.name)
+        experiment = store.find_experiment(spec.name)
     grouped: dict[str, list[Run]] = {}
     if store is not None and experiment is not None:
         say(f"searching {uri} for the runs of study {spec.name!r}")
-        for run in store.runs(str(experiment.experiment_id), f"tags.`{ROLE}` = 'cell'"):
+        for run in store.runs(str(experiment.experiment_id), role_filter("cell")):
             grouped.setdefault(run.data.tags.get(HASH, ""), []).append(run)
     picks = [(cell, *_pick(grouped.get(cell.config_hash, []))) for cell in plan.runs]
     cells = pd.DataFrame(

@@ -2,34 +2,30 @@
 
 Before anything is created, :func:`check_study` refuses an output folder that cannot be made or
 written and a store that is damaged, foreign or does not answer (one line each). Then
-``run_study`` holds a lock on the study's output folder (one runner per study at a time, so a
-RUNNING cell it finds at start is stale: left by a runner that was killed), opens or creates the
-study's experiment and parent run, skips cells whose config hash already has a FINISHED run,
-soft-deletes the FAILED, KILLED and stale RUNNING runs of the cells it reruns (so that each cell
-ends with one run per config), hands the rest to the executor and closes the parent run.
+``run_study`` opens a session (:mod:`gppo.study.session`: the lock on the study's output
+folder, one runner per study at a time, so a RUNNING cell it finds at start is stale, left by a
+runner that was killed; the study's experiment and parent run), skips cells whose config hash
+already has a FINISHED run, soft-deletes the FAILED, KILLED and stale RUNNING runs of the cells
+it reruns (so that each cell ends with one run per config), hands the rest to the executor and
+closes the parent run.
 """
 
 from __future__ import annotations
 
-import fcntl
-import os
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mlflow.entities import Run
 
-from gppo.errors import UsageError
 from gppo.folders import check_writable
-from gppo.study.cell import RunOutcome, TrackingContext
+from gppo.study.cell import RunOutcome
 from gppo.study.executors import EventSink, Executor
 from gppo.study.plan import Plan
-from gppo.study.provenance import git_provenance
+from gppo.study.session import ParentRun, Session, study_session
 from gppo.study.spec import StudySpec
 from gppo.study.states import StatePolicy, read_marker
 from gppo.study.stores import check_tracking_store
-from gppo.study.tracking import HASH, ROLE, TAG_PREFIX, Store, sqlite_path
+from gppo.study.tracking import HASH, Store, role_filter, sqlite_path, study_tags
 
 
 def check_study(spec: StudySpec) -> None:
@@ -52,31 +48,10 @@ def state_policy(spec: StudySpec) -> StatePolicy | None:
     return StatePolicy(folder, spec.checkpoint.every, spec.checkpoint.seconds)
 
 
-@contextmanager
-def study_lock(output: Path, holder: str = "runner") -> Iterator[None]:
-    """Hold an exclusive lock on ``output/.<holder>.lock`` (released even on ``kill -9``): one
-    ``holder`` (the ``runner``, the ``tuner``) per study folder at a time."""
-    output.mkdir(parents=True, exist_ok=True)
-    path = output / f".{holder}.lock"
-    with path.open("a+") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"{output}: another gppo-study {holder} holds this study") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"{os.getpid()}\n")
-        handle.flush()
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 def cell_runs(store: Store, experiment_id: str) -> dict[str, list[Run]]:
     """The study's child runs grouped by config hash (active runs only)."""
     out: dict[str, list[Run]] = {}
-    for run in store.runs(experiment_id, f"tags.`{ROLE}` = 'cell'"):
+    for run in store.runs(experiment_id, role_filter("cell")):
         out.setdefault(run.data.tags.get(HASH, ""), []).append(run)
     return out
 
@@ -99,7 +74,7 @@ def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
     if db is not None and not db.exists():
         return {run.name: "new" for run in plan.runs}
     store = Store(spec.tracking_uri)
-    experiment = store.call(store.client.get_experiment_by_name, spec.name)
+    experiment = store.find_experiment(spec.name)
     if experiment is None:
         return {run.name: "new" for run in plan.runs}
     grouped = cell_runs(store, str(experiment.experiment_id))
@@ -131,14 +106,6 @@ class StudyResult:
         return [o for o in self.outcomes if o.status != "FINISHED"]
 
 
-def _parent_run(
-    store: Store, experiment_id: str, spec: StudySpec, provenance: Mapping[str, str]
-) -> str:
-    tags = {ROLE: "study", **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()}}
-    run_id, _ = store.parent_run(experiment_id, f"tags.`{ROLE}` = 'study'", tags, spec.name)
-    return run_id
-
-
 def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink) -> StudyResult:
     """Run every cell of ``plan`` that has no FINISHED run yet; see the module docstring.
 
@@ -148,13 +115,11 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     result = StudyResult()
     check_study(spec)
     states = state_policy(spec)
-    # Opened before the lock, which creates the output folder: a store that cannot be used
-    # leaves nothing behind.
-    store = Store(spec.tracking_uri)
-    with study_lock(Path(spec.output)):
-        experiment_id = store.study_experiment(spec.name, Path(spec.output))
-        provenance = {**git_provenance(), "study": spec.name}
-        parent = _parent_run(store, experiment_id, spec, provenance)
+    parent = ParentRun(role_filter("study"), study_tags, spec.name)
+    with study_session(
+        spec.tracking_uri, spec.name, Path(spec.output), "runner", parent, _end_running_cells
+    ) as session:
+        store, experiment_id = session.store, session.experiment_id
         grouped = cell_runs(store, experiment_id)
         by_name: dict[str, list[Run]] = {}
         for runs in grouped.values():
@@ -173,18 +138,16 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
             keep = marker.run_id if marker is not None else None
             for stale in by_name.get(run.name, []):
                 if stale.info.status != "FINISHED" and stale.info.run_id != keep:
-                    store.call(store.client.delete_run, stale.info.run_id)
+                    store.delete(stale.info.run_id)
             todo.append(run)
-        context = TrackingContext(store.uri, experiment_id, parent, provenance, states)
-        status = "KILLED"
-        try:
-            result.outcomes = executor.run(todo, context, events)
-            status = "FAILED" if result.failed else "FINISHED"
-        finally:
-            if status == "KILLED":  # interrupted: no cell of this session stays RUNNING
-                for runs in cell_runs(store, experiment_id).values():
-                    for r in runs:
-                        if r.info.status == "RUNNING":
-                            store.call(store.client.set_terminated, r.info.run_id, "KILLED")
-            store.call(store.client.set_terminated, parent, status)
+        result.outcomes = executor.run(todo, session.context(states), events)
+        session.status = "FAILED" if result.failed else "FINISHED"
     return result
+
+
+def _end_running_cells(session: Session) -> None:
+    """An interrupted study: no cell of this session stays RUNNING."""
+    for runs in cell_runs(session.store, session.experiment_id).values():
+        for r in runs:
+            if r.info.status == "RUNNING":
+                session.store.terminate(r.info.run_id, "KILLED")

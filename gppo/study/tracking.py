@@ -1,15 +1,19 @@
 """MLflow tracking: one experiment per study, a parent run, and one child run per grid cell.
 
-Everything goes through :class:`Store`, which retries the transient "database is locked" errors
-that several processes writing one sqlite file produce (docs/design.md), so a metric is delayed,
-never dropped. Metrics are batched: a single ``log_metric`` costs ~24 ms on sqlite, a batch of
-200 ~45 ms, so :class:`RunTracker` buffers and flushes in batches of up to 1000.
+This module is the only one that talks to MLflow and the only one that spells a tag: the tag
+schema (:data:`ROLE`, :data:`HASH`, :func:`cell_tags`, :func:`role_filter`, ...) and every call
+on the store live here. Everything goes through :class:`Store`, which retries the transient
+"database is locked" errors that several processes writing one sqlite file produce
+(docs/design.md), so a metric is delayed, never dropped. Metrics are batched: a single
+``log_metric`` costs ~24 ms on sqlite, a batch of 200 ~45 ms, so :class:`RunTracker` buffers
+and flushes in batches of up to 1000.
 """
 
 from __future__ import annotations
 
 import fcntl
 import logging
+import platform
 import queue
 import random
 import re
@@ -17,24 +21,140 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 from urllib.parse import urlparse
 
-from mlflow.entities import Metric, Param, Run, RunTag
+from mlflow.entities import Experiment, Metric, Param, Run, RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from gppo.algorithms.progress import Progress
+from gppo.study.provenance import package_versions
 from gppo.study.stores import check_tracking_store
+
+if TYPE_CHECKING:  # a type only: the plan needs nothing of tracking, nor tracking of it
+    from gppo.study.plan import RunSpec
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 #: MLflow's batch limits (log_batch): metrics, params, tags per call.
 MAX_METRICS, MAX_PARAMS, MAX_TAGS = 1000, 100, 100
+
+# ---------------------------------------------------------------------------------------------
+# The tag schema
+# ---------------------------------------------------------------------------------------------
+
 TAG_PREFIX = "gppo."
+
+
+def tag(name: str) -> str:
+    """The key of gppo's tag ``name`` (``gppo.<name>``)."""
+    return f"{TAG_PREFIX}{name}"
+
+
 #: Tags every gppo run carries: its role (study, cell, tuning, trial) and a cell's config hash.
-ROLE, HASH = f"{TAG_PREFIX}role", f"{TAG_PREFIX}config_hash"
+ROLE, HASH = tag("role"), tag("config_hash")
+#: A trial run's Optuna trial number, its final Optuna state, and its Optuna study's name.
+TRIAL, TRIAL_STATE, OPTUNA_STUDY = tag("trial"), tag("trial_state"), tag("optuna_study")
+#: MLflow's own tag that nests a run under its parent.
+PARENT = "mlflow.parentRunId"
+VERSION_PREFIX = tag("version.")
+
+
+def _provenance_tags(provenance: Mapping[str, str], versions: bool) -> dict[str, str]:
+    tags = {tag(k): v for k, v in provenance.items()}
+    if versions:
+        tags |= {f"{VERSION_PREFIX}{k}": v for k, v in package_versions().items()}
+    return tags
+
+
+def study_tags(provenance: Mapping[str, str]) -> dict[str, str]:
+    """A study's parent run: its role and what produced it (git commit, study name)."""
+    return {ROLE: "study", **_provenance_tags(provenance, versions=False)}
+
+
+def cell_tags(run: RunSpec, parent_run_id: str, provenance: Mapping[str, str]) -> dict[str, str]:
+    """The tags that identify a cell's child run and say what produced it."""
+    return {
+        PARENT: parent_run_id,
+        ROLE: "cell",
+        tag("algorithm"): run.algorithm,
+        tag("env"): run.env_id,
+        tag("perturbation"): run.perturbation,
+        tag("seed"): str(run.seed),
+        HASH: run.config_hash,
+        **_provenance_tags(provenance, versions=True),
+        tag("python"): platform.python_version(),
+    }
+
+
+def tuning_tags(
+    optuna_study: str, storage: str, algorithm: str, env: str, provenance: Mapping[str, str]
+) -> dict[str, str]:
+    """A search's parent run: its Optuna study and storage, what it tunes, what produced it."""
+    return {
+        ROLE: "tuning",
+        OPTUNA_STUDY: optuna_study,
+        tag("optuna_storage"): storage,
+        tag("algorithm"): algorithm,
+        tag("env"): env,
+        **_provenance_tags(provenance, versions=True),
+    }
+
+
+def trial_tags(
+    number: int,
+    optuna_study: str,
+    algorithm: str,
+    env: str,
+    parent_run_id: str,
+    provenance: Mapping[str, str],
+) -> dict[str, str]:
+    """A trial's run, nested under its search's parent run."""
+    return {
+        PARENT: parent_run_id,
+        ROLE: "trial",
+        TRIAL: str(number),
+        OPTUNA_STUDY: optuna_study,
+        tag("algorithm"): algorithm,
+        tag("env"): env,
+        **_provenance_tags(provenance, versions=False),
+    }
+
+
+def role_filter(role: str, running: bool = False, **tags: str) -> str:
+    """An MLflow filter for the runs of ``role`` whose gppo tags have the given values (and, with
+    ``running``, that MLflow still shows RUNNING): ``role_filter("trial", optuna_study=name)``."""
+    parts = [f"tags.`{ROLE}` = '{role}'"]
+    parts += [f"tags.`{tag(name)}` = '{value}'" for name, value in tags.items()]
+    if running:
+        parts.append("attributes.status = 'RUNNING'")
+    return " and ".join(parts)
+
+
+def run_tag(run: Run, name: str, default: str = "") -> str:
+    """The value of gppo's tag ``name`` on ``run`` (``default`` if it has none)."""
+    return str(run.data.tags.get(tag(name), default))
+
+
+def run_versions(run: Run) -> dict[str, str]:
+    """The package versions a run was tagged with, by package."""
+    return {
+        k.removeprefix(VERSION_PREFIX): v
+        for k, v in run.data.tags.items()
+        if k.startswith(VERSION_PREFIX)
+    }
+
+
+def flatten(prefix: str, value: Any) -> dict[str, Any]:
+    """Nested dicts as dotted keys: ``{"a": {"b": 1}} -> {"a.b": 1}`` (MLflow params)."""
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out |= flatten(f"{prefix}.{k}" if prefix else str(k), v)
+        return out
+    return {prefix: value}
 
 
 def metric_key(*parts: str) -> str:
@@ -96,7 +216,7 @@ class Store:
         self.retry_seconds = retry_seconds
         check_tracking_store(uri)
         self.call(initialize_sqlite, uri)
-        self.client = MlflowClient(tracking_uri=uri)
+        self._client = MlflowClient(tracking_uri=uri)
 
     def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Call ``fn`` and retry with jittered backoff while the store reports it is locked."""
@@ -119,13 +239,13 @@ class Store:
         tracking server's artifact root; for a sqlite file MLflow would pick ``./mlruns`` in
         the working directory, so the runner passes a folder of the study's own).
         """
-        found = self.call(self.client.get_experiment_by_name, name)
+        found = self.find_experiment(name)
         if found is not None:
             return str(found.experiment_id)
         try:
-            return str(self.call(self.client.create_experiment, name, artifact_location))
+            return str(self.call(self._client.create_experiment, name, artifact_location))
         except MlflowException:  # another process created it first
-            found = self.call(self.client.get_experiment_by_name, name)
+            found = self.find_experiment(name)
             if found is None:
                 raise
             return str(found.experiment_id)
@@ -148,10 +268,57 @@ class Store:
         found = self.runs(experiment_id, filter_string)
         if found:
             run_id = str(found[0].info.run_id)
-            self.call(self.client.update_run, run_id, "RUNNING")
+            self.reopen(run_id)
             return run_id, False
-        run = self.call(self.client.create_run, experiment_id, tags=dict(tags), run_name=run_name)
-        return str(run.info.run_id), True
+        return self.create_run(experiment_id, tags, run_name), True
+
+    def create_run(self, experiment_id: str, tags: Mapping[str, str], name: str) -> str:
+        """A new run (RUNNING) of the experiment; returns its id."""
+        run = self.call(self._client.create_run, experiment_id, tags=dict(tags), run_name=name)
+        return str(run.info.run_id)
+
+    def reopen(self, run_id: str) -> None:
+        """Mark a run RUNNING again (it is being continued)."""
+        self.call(self._client.update_run, run_id, "RUNNING")
+
+    def terminate(self, run_id: str, status: str) -> None:
+        """End a run with ``status`` (FINISHED, FAILED, KILLED)."""
+        self.call(self._client.set_terminated, run_id, status)
+
+    def delete(self, run_id: str) -> None:
+        """Soft-delete a run (it stays in the store, out of searches)."""
+        self.call(self._client.delete_run, run_id)
+
+    def get_run(self, run_id: str) -> Run | None:
+        """The run with this id, or ``None`` if the store has none (or it cannot be read)."""
+        try:
+            return self.call(self._client.get_run, run_id)
+        except MlflowException:
+            return None
+
+    def find_experiment(self, name: str) -> Experiment | None:
+        """The experiment called ``name``, or ``None``."""
+        return self.call(self._client.get_experiment_by_name, name)
+
+    def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
+        """Set tags of a run (keys from this module's schema)."""
+        self.log_batch(run_id, tags=tags)
+
+    def log_text(self, run_id: str, text: str, name: str) -> None:
+        """Store ``text`` as the run's artifact ``name``."""
+        self.call(self._client.log_text, run_id, text, name)
+
+    def log_artifact(self, run_id: str, path: str | Path) -> None:
+        """Store the file at ``path`` as an artifact of the run."""
+        self.call(self._client.log_artifact, run_id, str(path))
+
+    def download_artifact(self, run_id: str, name: str, into: str | Path) -> Path:
+        """Copy the run's artifact ``name`` into the folder ``into``; returns its local path."""
+        return Path(self.call(self._client.download_artifacts, run_id, name, str(into)))
+
+    def metric_history(self, run_id: str, key: str) -> list[Metric]:
+        """Every point of one of the run's metrics."""
+        return list(self.call(self._client.get_metric_history, run_id, key))
 
     def runs(self, experiment_id: str, filter_string: str = "") -> list[Run]:
         """Every run of the experiment that matches ``filter_string`` (all pages)."""
@@ -159,7 +326,7 @@ class Store:
         token = None
         while True:
             page = self.call(
-                self.client.search_runs,
+                self._client.search_runs,
                 [experiment_id],
                 filter_string,
                 max_results=1000,
@@ -183,7 +350,7 @@ class Store:
         tag_list = [RunTag(k, str(v)) for k, v in (tags or {}).items()]
         while metric_list or param_list or tag_list:
             self.call(
-                self.client.log_batch,
+                self._client.log_batch,
                 run_id,
                 metric_list[:MAX_METRICS],
                 param_list[:MAX_PARAMS],
@@ -317,10 +484,10 @@ def logged_points(store: Store, run_id: str) -> dict[str, tuple[int, int]]:
     what a killed run left is, per key, a prefix of what its resumed run recomputes: this says
     exactly where each prefix ends.
     """
-    run = store.call(store.client.get_run, run_id)
+    run = store.get_run(run_id)
     out: dict[str, tuple[int, int]] = {}
-    for key in run.data.metrics:
-        history = store.call(store.client.get_metric_history, run_id, key)
+    for key in run.data.metrics if run is not None else ():
+        history = store.metric_history(run_id, key)
         last = max(m.step for m in history)
         out[key] = (last, sum(1 for m in history if m.step == last))
     return out

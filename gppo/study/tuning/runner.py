@@ -1,31 +1,35 @@
-"""Running a job: the tuner lock, stale-trial recovery, the parent MLflow run, and the worker
-loop (in process or in ``workers`` spawned processes) that keeps the trial count exact."""
+"""Running a job: a session (:mod:`gppo.study.session`: the tuner lock, the parent MLflow run),
+stale-trial recovery, and the worker loop (in process or in ``workers`` spawned processes,
+:mod:`gppo.study.workers`) that keeps the trial count exact."""
 
 from __future__ import annotations
 
 import fcntl
 import json
 import logging
-import multiprocessing
-import queue
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import optuna
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from gppo.errors import UsageError
 from gppo.folders import check_writable
-from gppo.study.cell import TrackingContext, flatten
-from gppo.study.executors import init_worker, interrupt_pool, worker_queue
-from gppo.study.provenance import git_provenance, package_versions
-from gppo.study.runner import study_lock
+from gppo.study.session import ParentRun, TrackingContext, study_session
 from gppo.study.stores import check_optuna_storage, check_tracking_store
-from gppo.study.tracking import ROLE, TAG_PREFIX, Store
+from gppo.study.tracking import (
+    TRIAL_STATE,
+    Store,
+    flatten,
+    role_filter,
+    run_tag,
+    tuning_tags,
+)
 from gppo.study.tuning.job import TuningJob
 from gppo.study.tuning.search import (
     GRACE_S,
@@ -35,11 +39,8 @@ from gppo.study.tuning.search import (
     open_study,
     used_trials,
 )
-from gppo.study.tuning.trial import (
-    TRIAL_STATE,
-    EventSink,
-    run_trial,
-)
+from gppo.study.tuning.trial import EventSink, run_trial
+from gppo.study.workers import run_in_workers, worker_queue
 
 log = logging.getLogger(__name__)
 
@@ -86,37 +87,18 @@ def work(job: TuningJob, context: TrackingContext, events: EventSink) -> int:
 def _worker(job: TuningJob, context: TrackingContext) -> int:
     """A spawned worker process: events into the parent's queue."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    queue = worker_queue()
-    return work(job, context, queue.put)
+    return work(job, context, worker_queue().put)
 
 
 def _run_workers(job: TuningJob, context: TrackingContext, workers: int, events: EventSink) -> None:
-    ctx = multiprocessing.get_context("spawn")
-    updates = ctx.Queue()
-    pool = ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
-    )
-    pending: set[Future[int]] = {pool.submit(_worker, job, context) for _ in range(workers)}
+    """``workers`` processes (:mod:`gppo.study.workers`), each running trials until the study
+    has its count; a worker that raises stops them all."""
+    calls: list[tuple[Callable[..., int], tuple[Any, ...]]] = [(_worker, (job, context))] * workers
 
-    def drain() -> None:
-        while True:
-            try:
-                events(updates.get_nowait())
-            except queue.Empty:
-                return
+    def ended(index: int, future: Future[int]) -> None:
+        future.result()  # re-raises what a worker raised
 
-    try:
-        while pending:
-            done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-            drain()
-            for future in done:
-                future.result()
-    except BaseException:
-        interrupt_pool(pool)
-        raise
-    pool.shutdown()
-    time.sleep(0.1)  # the queue's feeder thread may still be flushing the last events
-    drain()
+    run_in_workers(calls, workers, events, ended)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -138,26 +120,15 @@ class TuningResult:
         return max(done, key=lambda t: (t.value, -t.number)) if done else None
 
 
-def _parent_run(
-    store: Store, experiment_id: str, job: TuningJob, provenance: Mapping[str, str]
-) -> str:
-    tags = {
-        ROLE: "tuning",
-        f"{TAG_PREFIX}optuna_study": job.optuna_name,
-        f"{TAG_PREFIX}optuna_storage": job.storage,
-        f"{TAG_PREFIX}algorithm": job.tuning.algorithm,
-        f"{TAG_PREFIX}env": job.tuning.env,
-        **{f"{TAG_PREFIX}{k}": v for k, v in provenance.items()},
-        **{f"{TAG_PREFIX}version.{k}": v for k, v in package_versions().items()},
-    }
-    found = f"tags.`{ROLE}` = 'tuning' and tags.`{TAG_PREFIX}optuna_study` = '{job.optuna_name}'"
-    name = f"tune/{job.tuning.algorithm}/{job.tuning.env}"
-    run_id, new = store.parent_run(experiment_id, found, tags, name)
-    if new:
-        store.log_batch(run_id, params=flatten("", job.identity()))
-        identity = json.dumps(job.identity(), indent=2)
-        store.call(store.client.log_text, run_id, identity, "tuning.json")
-    return run_id
+def _parent_run(job: TuningJob) -> ParentRun:
+    """The search's parent run: found by its Optuna study, made with its tags."""
+
+    def tags(provenance: Mapping[str, str]) -> Mapping[str, str]:
+        t = job.tuning
+        return tuning_tags(job.optuna_name, job.storage, t.algorithm, t.env, provenance)
+
+    found = role_filter("tuning", optuna_study=job.optuna_name)
+    return ParentRun(found, tags, f"tune/{job.tuning.algorithm}/{job.tuning.env}")
 
 
 #: How a trial's final Optuna state shows as an MLflow run status.
@@ -191,15 +162,13 @@ def recover_stale(
         time.sleep(0.5)
     states = {str(t.number): t.state.name for t in study.get_trials(deepcopy=False)}
     open_runs = store.runs(
-        experiment_id,
-        f"tags.`{ROLE}` = 'trial' and tags.`{TAG_PREFIX}optuna_study` = '{study.study_name}' "
-        "and attributes.status = 'RUNNING'",
+        experiment_id, role_filter("trial", running=True, optuna_study=study.study_name)
     )
     for run in open_runs:
-        state = states.get(run.data.tags.get(f"{TAG_PREFIX}trial", ""), "FAIL")
+        state = states.get(run_tag(run, "trial"), "FAIL")
         if state in _MLFLOW_STATUS:
-            store.call(store.client.set_tag, run.info.run_id, TRIAL_STATE, state)
-            store.call(store.client.set_terminated, run.info.run_id, _MLFLOW_STATUS[state])
+            store.set_tags(run.info.run_id, {TRIAL_STATE: state})
+            store.terminate(run.info.run_id, _MLFLOW_STATUS[state])
     return sum(states.get(str(n)) == "FAIL" for n in before)
 
 
@@ -248,32 +217,35 @@ def run_tuning(
     """
     sink = events or (lambda event: None)
     check_tuning(job)
-    # Opened before the lock, which creates the output folder: a store that cannot be used
-    # leaves nothing behind.
-    store = Store(job.tracking_uri)
-    with study_lock(job.output, "tuner"):
+    opened: list[optuna.Study] = []
+
+    def open_search() -> None:  # under the lock: the start trials are enqueued once
         study = open_study(job)
         if not study.get_trials(deepcopy=False):
             for start in job.tuning.start_from:
                 study.enqueue_trial(_encoded_start(job.tuning, start), skip_if_exists=True)
-        experiment_id = store.study_experiment(job.study, job.output)
-        provenance = {**git_provenance(), "study": job.study}
-        parent = _parent_run(store, experiment_id, job, provenance)
-        recovered = recover_stale(study, store, experiment_id)
+        opened.append(study)
+
+    with study_session(
+        job.tracking_uri, job.study, job.output, "tuner", _parent_run(job), prepare=open_search
+    ) as session:
+        (study,) = opened
+        store = session.store
+        if session.parent_is_new:
+            store.log_batch(session.parent_run_id, params=flatten("", job.identity()))
+            identity = json.dumps(job.identity(), indent=2)
+            store.log_text(session.parent_run_id, identity, "tuning.json")
+        recovered = recover_stale(study, store, session.experiment_id)
         before = used_trials(study)
         if on_start is not None:
             on_start(before)
-        context = TrackingContext(store.uri, experiment_id, parent, provenance)
-        status = "KILLED"
-        try:
-            if workers <= 1:
-                work(job, context, sink)
-            else:
-                _run_workers(job, context, workers, sink)
-            status = "FINISHED"
-        finally:
-            store.call(store.client.set_terminated, parent, status)
-        trials = study.get_trials()
-        return TuningResult(
-            job.optuna_name, job.storage, trials, used_trials(study) - before, recovered
-        )
+        context = session.context()
+        if workers <= 1:
+            work(job, context, sink)
+        else:
+            _run_workers(job, context, workers, sink)
+        session.status = "FINISHED"
+    trials = study.get_trials()
+    return TuningResult(
+        job.optuna_name, job.storage, trials, used_trials(study) - before, recovered
+    )

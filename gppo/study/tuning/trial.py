@@ -1,12 +1,17 @@
-"""One trial: train on each of its seeds with a pruning reporter, score, and record it in its
-nested MLflow run."""
+"""One trial: a run on each of its seeds (the run core) with a pruning reporter, scored, and
+recorded in its nested MLflow run.
+
+Trials do not save resumable training states: a trial cut off by a dead process is failed by
+its stopped heartbeat and the search runs a new trial in its place (with the sampler's next
+suggestion, not the same parameters), so there is no run to continue.
+"""
 
 from __future__ import annotations
 
 import logging
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,21 +19,17 @@ import numpy as np
 import optuna
 from optuna.trial import Trial
 
-from gppo.algorithms import Progress, train
+from gppo.algorithms import Progress
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
-from gppo.evaluation import evaluate
-from gppo.study.cell import EVAL_SEED_OFFSET, EvaluationSchedule, TrackingContext
-from gppo.study.tracking import ROLE, TAG_PREFIX, MetricBuffer, shared_store
+from gppo.evaluation import EvalResult
+from gppo.run_core import EvaluationPlan, RunHooks, RunPlan, execute
+from gppo.study.session import TrackingContext
+from gppo.study.tracking import TRIAL_STATE, MetricBuffer, shared_store, trial_tags
 from gppo.study.tuning.job import TuningJob
-from gppo.study.tuning.search import (
-    score,
-    suggest,
-)
+from gppo.study.tuning.search import score, suggest
 
 log = logging.getLogger(__name__)
-
-TRIAL_STATE = f"{TAG_PREFIX}trial_state"
 
 
 @dataclass(frozen=True)
@@ -47,30 +48,23 @@ class TrialEvent:
 EventSink = Callable[[TrialEvent], None]
 
 
+def _objective_value(results: Sequence[EvalResult]) -> float:
+    """A trial's value on one evaluation: the mean return over the objective's dynamics."""
+    return float(np.mean([res.mean for res in results]))
+
+
 class _PruningReporter:
-    """Training callback: every ``evaluation.every`` env steps, evaluate on the objective's
-    dynamics, report the value to Optuna as the trial's next pruning step (counted across its
-    seeds), and stop training if the pruner says so."""
+    """Periodic evaluations of a trial's runs: each is reported to Optuna as the trial's next
+    pruning step (counted across its seeds), and training stops if the pruner says so."""
 
     def __init__(
-        self, job: TuningJob, trial: Trial, buffer: MetricBuffer, events: EventSink
+        self, trial: Trial, buffer: MetricBuffer, events: EventSink, seed: int = 0
     ) -> None:
-        self.job, self.trial, self.buffer, self.events = job, trial, buffer, events
-        self.schedule = EvaluationSchedule(job.evaluation.every)
-        self.step, self.seed = 0, 0
+        self.trial, self.buffer, self.events, self.seed = trial, buffer, events, seed
+        self.step = 0
 
-    def start_seed(self, seed: int) -> _PruningReporter:
-        """Reset the schedule for the next seed's training; the steps go on counting."""
-        self.seed = seed
-        self.schedule.restart()
-        return self
-
-    def __call__(self, progress: Progress, /) -> None:
-        if not self.schedule.due(progress):
-            return
-        value = _evaluate(
-            self.job, progress.agent, self.seed, self.job.evaluation.periodic_episodes
-        )
+    def __call__(self, progress: Progress, results: Sequence[EvalResult]) -> None:
+        value = _objective_value(results)
         self.trial.report(value, self.step)
         self.buffer.add("trial/intermediate", value, self.step)
         self.buffer.add(f"seed:{self.seed}/eval_return", value, progress.env_steps)
@@ -81,42 +75,42 @@ class _PruningReporter:
             raise optuna.TrialPruned(f"{where}: {value:.4g}")
 
 
-def _evaluate(job: TuningJob, agent: Any, seed: int, episodes: int) -> float:
-    """Mean evaluation return over the objective's dynamics."""
-    returns = [
-        evaluate(
-            agent,
-            EnvSpec(job.tuning.env, parse_perturbation(text), job.num_envs),
-            episodes,
+def trial_plan(job: TuningJob, params: Mapping[str, Any], seed: int) -> RunPlan:
+    """One seed of a trial as the run core takes it: the job's algorithm, env and budget, the
+    study's overrides with the trial's parameters on top, evaluated on the objective's
+    dynamics."""
+    t = job.tuning
+    return RunPlan(
+        t.algorithm,
+        EnvSpec(t.env, parse_perturbation(t.perturbation), job.num_envs),
+        seed,
+        t.budget,
+        EvaluationPlan(
+            tuple(parse_perturbation(text) for text in t.evaluate),
+            job.evaluation.episodes,
             job.evaluation.deterministic,
-            seed=seed + EVAL_SEED_OFFSET,
-        ).mean
-        for text in job.tuning.evaluate
-    ]
-    return float(np.mean(returns))
+            job.evaluation.every,
+            job.evaluation.periodic_episodes,
+        ),
+        {**job.base, **params},
+    )
 
 
 def run_trial(job: TuningJob, context: TrackingContext, trial: Trial, events: EventSink) -> float:
-    """Train and score one trial on each of its seeds, recording it in its MLflow run."""
+    """Train and score one trial, one run (:func:`gppo.run_core.execute`) per seed, recording
+    it in its MLflow run."""
     started = time.perf_counter()
     params = {name: suggest(trial, name, p) for name, p in job.tuning.space.items()}
     store = shared_store(context.uri)
-    tags = {
-        "mlflow.parentRunId": context.parent_run_id,
-        ROLE: "trial",
-        f"{TAG_PREFIX}trial": str(trial.number),
-        f"{TAG_PREFIX}optuna_study": job.optuna_name,
-        f"{TAG_PREFIX}algorithm": job.tuning.algorithm,
-        f"{TAG_PREFIX}env": job.tuning.env,
-        **{f"{TAG_PREFIX}{k}": v for k, v in context.provenance.items()},
-    }
-    run = store.call(
-        store.client.create_run,
-        context.experiment_id,
-        tags=tags,
-        run_name=f"trial-{trial.number:03d}",
+    tags = trial_tags(
+        trial.number,
+        job.optuna_name,
+        job.tuning.algorithm,
+        job.tuning.env,
+        context.parent_run_id,
+        context.provenance,
     )
-    run_id = run.info.run_id
+    run_id = store.create_run(context.experiment_id, tags, f"trial-{trial.number:03d}")
     buffer: MetricBuffer | None = None
     state, status, note, value = "FAIL", "FAILED", "", None
     # Everything after the run exists is inside the try: an interrupt at any point still
@@ -125,21 +119,13 @@ def run_trial(job: TuningJob, context: TrackingContext, trial: Trial, events: Ev
         trial.set_user_attr("mlflow_run_id", run_id)
         store.log_batch(run_id, params=params)
         buffer = MetricBuffer(store, run_id)
-        reporter = _PruningReporter(job, trial, buffer, events)
-        env = EnvSpec(job.tuning.env, parse_perturbation(job.tuning.perturbation), job.num_envs)
+        reporter = _PruningReporter(trial, buffer, events)
         events(TrialEvent(trial.number, params))
         finals = []
         for seed in job.tuning.seeds:
-            overrides = {**job.base, **params}
-            _, result = train(
-                job.tuning.algorithm,
-                env,
-                seed,
-                job.tuning.budget,
-                overrides,
-                reporter.start_seed(seed),
-            )
-            final = _evaluate(job, result.agent, seed, job.evaluation.episodes)
+            reporter.seed = seed
+            output = execute(trial_plan(job, params, seed), RunHooks(periodic=reporter))
+            final = _objective_value(output.evaluations)
             finals.append(final)
             buffer.add(f"seed:{seed}/final_return", final, len(finals))
         value = score(finals, job.tuning.objective)
@@ -155,14 +141,14 @@ def run_trial(job: TuningJob, context: TrackingContext, trial: Trial, events: Ev
     except Exception as err:  # recorded, then Optuna marks the trial FAIL
         note = f"{type(err).__name__}: {err}"
         trial.set_user_attr("error", note)
-        store.call(store.client.log_text, run_id, traceback.format_exc(), "traceback.txt")
+        store.log_text(run_id, traceback.format_exc(), "traceback.txt")
         raise
     finally:
         try:
             if buffer is not None:
                 buffer.close()
         finally:
-            store.call(store.client.set_tag, run_id, TRIAL_STATE, state)
-            store.call(store.client.set_terminated, run_id, status)
+            store.set_tags(run_id, {TRIAL_STATE: state})
+            store.terminate(run_id, status)
             seconds = time.perf_counter() - started
             events(TrialEvent(trial.number, params, state, value, seconds, note))
