@@ -656,6 +656,55 @@ def test_a_sqlite_study_keeps_its_artifacts_in_its_output_folder(
 RAY_WORKER_PORTS = 24
 
 
+#: Ports a Ray node opens besides its workers' (:func:`ray_start_command`), and a head's more.
+RAY_NODE_PORTS, RAY_HEAD_PORTS = 6, 8
+
+
+def ray_start_command(ports: list[int], temp: Path, *options: str) -> list[str]:
+    """``ray start --block`` for a node of a local test cluster, ``options`` added: on
+    127.0.0.1, in the temp folder ``temp``, with every port it opens named (the first
+    :data:`RAY_NODE_PORTS` its own, the rest for its worker processes)."""
+    node, objects, agent_grpc, agent_http, metrics, runtime_env = ports[:RAY_NODE_PORTS]
+    return [
+        sys.executable,
+        "-m",
+        "ray.scripts.scripts",
+        "start",
+        *options,
+        "--block",
+        "--node-ip-address=127.0.0.1",
+        f"--node-manager-port={node}",
+        f"--object-manager-port={objects}",
+        f"--dashboard-agent-grpc-port={agent_grpc}",
+        f"--dashboard-agent-listen-port={agent_http}",
+        f"--metrics-export-port={metrics}",
+        f"--runtime-env-agent-port={runtime_env}",
+        f"--worker-port-list={','.join(map(str, ports[RAY_NODE_PORTS:]))}",
+        "--disable-usage-stats",
+        f"--temp-dir={temp}",
+    ]
+
+
+def ray_head_command(ports: list[int], temp: Path, num_cpus: int) -> list[str]:
+    """``ray start --head`` (:func:`ray_start_command`) with ``num_cpus`` CPUs and no dashboard:
+    ``ports[0]`` is the GCS (the cluster's address), ``ports[1]`` the client server's."""
+    gcs, client = ports[: RAY_HEAD_PORTS - RAY_NODE_PORTS]
+    return ray_start_command(
+        ports[RAY_HEAD_PORTS - RAY_NODE_PORTS :],
+        temp,
+        "--head",
+        f"--port={gcs}",
+        f"--ray-client-server-port={client}",
+        f"--num-cpus={num_cpus}",
+        "--include-dashboard=false",
+    )
+
+
+def ray_started(ports: list[int], log: Path) -> bool:
+    """Whether a ``ray start`` log says the node is up."""
+    return "Ray runtime started" in log.read_text(errors="replace")
+
+
 @dataclass(frozen=True)
 class RayHead:
     address: str
@@ -685,35 +734,16 @@ def ray_head() -> Iterator[RayHead]:
         # Every port the head opens is named: Ray's defaults (6379, 10001, 8265, ...) collide
         # with any other Ray or service on the machine, and a random one it picks itself may
         # be one that another test of this run picked too. Workers take ports from the list.
-        gcs, client, node, objects, agent_grpc, agent_http, metrics, runtime_env = ports[:8]
-        return [
-            sys.executable,
-            "-m",
-            "ray.scripts.scripts",
-            "start",
-            "--head",
-            "--block",
-            f"--port={gcs}",
-            "--node-ip-address=127.0.0.1",
-            f"--ray-client-server-port={client}",
-            f"--node-manager-port={node}",
-            f"--object-manager-port={objects}",
-            f"--dashboard-agent-grpc-port={agent_grpc}",
-            f"--dashboard-agent-listen-port={agent_http}",
-            f"--metrics-export-port={metrics}",
-            f"--runtime-env-agent-port={runtime_env}",
-            f"--worker-port-list={','.join(map(str, ports[8:]))}",
-            f"--num-cpus={num_cpus}",
-            "--include-dashboard=false",
-            "--disable-usage-stats",
-            f"--temp-dir={temp}",
-        ]
-
-    def started(ports: list[int], log: Path) -> bool:
-        return "Ray runtime started" in log.read_text(errors="replace")
+        return ray_head_command(ports, temp, num_cpus)
 
     proc, ports = start_service(
-        "ray start", command, started, ports=8 + RAY_WORKER_PORTS, cwd=temp, env=env, log_dir=temp
+        "ray start",
+        command,
+        ray_started,
+        ports=RAY_HEAD_PORTS + RAY_WORKER_PORTS,
+        cwd=temp,
+        env=env,
+        log_dir=temp,
     )
     try:
         with pytest.MonkeyPatch.context() as patch:
