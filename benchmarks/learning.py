@@ -25,6 +25,7 @@ import numpy as np
 from gppo.algorithms import Budget, train
 from gppo.envs import EnvSpec
 from gppo.evaluation import evaluate
+from gppo.run_core import EVAL_SEED_OFFSET
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,7 @@ def run(task: Task, seed: int) -> tuple[Task, int, float, float]:
     env = EnvSpec(task.env_id, num_envs=1 if task.algorithm == "ddpg" else 8)
     _, result = train(task.algorithm, env, seed, Budget(task.steps), dict(task.overrides))
     last10 = float(np.mean(result.episode_returns[-10:]))
-    ev = evaluate(result.agent, env, episodes=20, seed=seed + 10_000)
+    ev = evaluate(result.agent, env, episodes=20, seed=seed + EVAL_SEED_OFFSET)
     return task, seed, last10, ev.mean
 
 

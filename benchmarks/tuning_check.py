@@ -19,6 +19,7 @@ from gppo.algorithms import train
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.evaluation import evaluate
+from gppo.run_core import EVAL_SEED_OFFSET
 from gppo.study.spec import load_study, read_overrides
 from gppo.study.tuning.job import tuning_job
 
@@ -55,7 +56,7 @@ def main() -> None:
                             EnvSpec(env.env_id, parse_perturbation(t), env.num_envs),
                             job.evaluation.episodes,
                             job.evaluation.deterministic,
-                            seed=seed + 10_000,
+                            seed=seed + EVAL_SEED_OFFSET,
                         ).mean
                         for t in job.tuning.evaluate
                     ]
