@@ -27,6 +27,7 @@ import numpy as np
 from gppo.algorithms import Budget, train
 from gppo.envs import EnvSpec
 from gppo.evaluation import evaluate
+from gppo.run_core import EVAL_SEED_OFFSET
 
 PENDULUM = {
     "value_hidden": (8,),
@@ -44,7 +45,9 @@ def run(job: tuple[str, int, int, str], out: Path) -> dict[str, object]:
     overrides = dict(PENDULUM) if env_id.startswith("InvertedPendulum") else {}
     overrides["gradient_products"] = products
     _, result = train("gppo", EnvSpec(env_id, num_envs=8), seed, Budget(steps), overrides)
-    ev = evaluate(result.agent, EnvSpec(env_id, num_envs=1), episodes=10, seed=seed + 10_000)
+    ev = evaluate(
+        result.agent, EnvSpec(env_id, num_envs=1), episodes=10, seed=seed + EVAL_SEED_OFFSET
+    )
     record = {
         "env": env_id,
         "steps": steps,

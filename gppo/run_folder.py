@@ -115,6 +115,7 @@ class RunFolder:
             "env_steps": result.env_steps,
             "episodes": result.episodes,
             "config": dict(vars(output.config)),
+            "numerics": dict(result.numerics),
         }
         (self.path / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
         self.state_path.unlink(missing_ok=True)

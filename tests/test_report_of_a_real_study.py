@@ -153,3 +153,26 @@ def test_the_report_has_its_sections_and_figures(real_study: Path) -> None:
     assert set(runs["status"]) == {"FINISHED"}
     assert set(runs["env_steps"]) == {400}
     assert set(runs["train_episodes"]) == {2}  # one 200-step episode on each of 2 envs
+
+
+def test_each_run_records_its_arithmetic_and_the_report_says_it(real_study: Path) -> None:
+    from gppo.models.matmul_precision import resolve
+
+    expected = {"gppo": f"gradient_products={resolve('auto')}", "ppo": None}
+    client, _, _ = next(iter(_cells(real_study).values()))
+    for (algorithm, _), (_, run_id, _) in _cells(real_study).items():
+        tags = client.get_run(run_id).data.tags
+        numerics = {k: v for k, v in tags.items() if k.startswith("gppo.numerics.")}
+        if expected[algorithm] is None:
+            assert numerics == {}
+        else:
+            name, value = str(expected[algorithm]).split("=")
+            assert numerics == {f"gppo.numerics.{name}": value}
+    report = real_study.parent / "out" / "report"
+    import json
+
+    provenance = json.loads((report / "provenance.json").read_text())
+    assert provenance["numerics"] == {"gppo": [expected["gppo"]]}
+    text = (report / "report.md").read_text()
+    assert "arithmetic of the runs (machine-dependent" in text
+    assert f"gppo {expected['gppo']}" in text

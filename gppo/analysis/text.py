@@ -281,6 +281,12 @@ def provenance(frames: StudyFrames) -> Section:
         + ", ".join(f"`{c}`" for c in p.get("git_commits", []))
         + f" (dirty: {', '.join(p.get('git_dirty', []))})",
         "python of the runs: " + ", ".join(p.get("python", [])),
+        "arithmetic of the runs (machine-dependent, gppo.models.matmul_precision): "
+        + (
+            "; ".join(f"{k} {', '.join(v)}" for k, v in p["numerics"].items())
+            if p.get("numerics")
+            else "not recorded"
+        ),
         "packages of the runs: " + "; ".join(f"{k} {', '.join(v)}" for k, v in versions.items()),
         "report computed with: "
         + "; ".join(f"{k} {v}" for k, v in p.get("report_versions", {}).items())

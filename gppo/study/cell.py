@@ -39,6 +39,7 @@ from gppo.study.tracking import (
     flatten,
     logged_points,
     metric_key,
+    numerics_tags,
     role_filter,
     shared_store,
 )
@@ -180,6 +181,7 @@ def execute_run(
         buffer.add("train/env_steps", steps, steps)
         buffer.add("train/total_episodes", output.result.episodes, steps)
         buffer.close()
+        store.set_tags(run_id, numerics_tags(output.result.numerics))
         store.log_text(run_id, _evaluation_csv(results), "evaluation.csv")
         with tempfile.TemporaryDirectory() as tmp:
             store.log_artifact(run_id, output.save_checkpoint(Path(tmp) / "checkpoint.pt"))

@@ -49,6 +49,7 @@ from gppo.study.tracking import (
     Store,
     metric_key,
     role_filter,
+    run_numerics,
     run_tag,
     run_versions,
     sqlite_path,
@@ -265,6 +266,16 @@ def _versions(picked: Sequence[Run]) -> dict[str, list[str]]:
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
+def _numerics(picked: Sequence[Run]) -> dict[str, list[str]]:
+    """Per algorithm, the distinct machine-dependent arithmetic its runs used (``name=value``)."""
+    out: dict[str, set[str]] = {}
+    for run in picked:
+        algorithm = run_tag(run, "algorithm", "unknown")
+        for name, value in run_numerics(run).items():
+            out.setdefault(algorithm, set()).add(f"{name}={value}")
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
+
 def _provenance(
     spec: StudySpec, plan: Plan, uri: str, cells: pd.DataFrame, picked: Sequence[Run]
 ) -> dict[str, Any]:
@@ -279,6 +290,7 @@ def _provenance(
         "evaluation": spec.evaluation.model_dump(mode="json"),
         "tracking_uri": _absolute(uri),
         "git_commits": tag_values("git_commit"),
+        "numerics": _numerics(picked),
         "git_dirty": tag_values("git_dirty"),
         "python": tag_values("python"),
         "run_versions": _versions(picked),

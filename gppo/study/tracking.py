@@ -60,6 +60,8 @@ TRIAL, TRIAL_STATE, OPTUNA_STUDY = tag("trial"), tag("trial_state"), tag("optuna
 #: MLflow's own tag that nests a run under its parent.
 PARENT = "mlflow.parentRunId"
 VERSION_PREFIX = tag("version.")
+#: A run's machine-dependent arithmetic (``TrainResult.numerics``): ``gppo.numerics.<name>``.
+NUMERICS_PREFIX = tag("numerics.")
 
 
 def _provenance_tags(provenance: Mapping[str, str], versions: bool) -> dict[str, str]:
@@ -86,6 +88,20 @@ def cell_tags(run: RunSpec, parent_run_id: str, provenance: Mapping[str, str]) -
         HASH: run.config_hash,
         **_provenance_tags(provenance, versions=True),
         tag("python"): platform.python_version(),
+    }
+
+
+def numerics_tags(numerics: Mapping[str, str]) -> dict[str, str]:
+    """How a run computed where the machine decides (bfloat16 or float32 products)."""
+    return {f"{NUMERICS_PREFIX}{k}": v for k, v in numerics.items()}
+
+
+def run_numerics(run: Run) -> dict[str, str]:
+    """The :func:`numerics_tags` of ``run``, by name (empty for runs recorded before them)."""
+    return {
+        k[len(NUMERICS_PREFIX) :]: v
+        for k, v in run.data.tags.items()
+        if k.startswith(NUMERICS_PREFIX)
     }
 
 
