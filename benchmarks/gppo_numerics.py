@@ -11,7 +11,9 @@ Writes one JSON per run (every training episode's end step and return, the final
 to ``--out`` and a figure of the curves, then prints the summary table.
 
     python benchmarks/gppo_numerics.py [--out reports/gppo_numerics] [--workers 2]
-        [--walker-steps 300000] [--seeds 3]
+        [--walker-steps 300000] [--seeds 0 1 2] [--no-walker]
+
+The table and the figure cover every run file in ``--out``, this invocation's and earlier ones.
 """
 
 from __future__ import annotations
@@ -97,20 +99,24 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("reports/gppo_numerics"))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--walker-steps", type=int, default=300_000)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="pendulum seeds")
+    parser.add_argument("--no-walker", action="store_true", help="InvertedPendulum-v5 only")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
     ).stdout.strip()
-    jobs = [("Walker2d-v5", args.walker_steps, 0, p) for p in ("float32", "bfloat16")]
+    jobs = (
+        []
+        if args.no_walker
+        else [("Walker2d-v5", args.walker_steps, 0, p) for p in ("float32", "bfloat16")]
+    )
     jobs += [
-        ("InvertedPendulum-v5", 100_000, s, p)
-        for s in range(args.seeds)
-        for p in ("float32", "bfloat16")
+        ("InvertedPendulum-v5", 100_000, s, p) for s in args.seeds for p in ("float32", "bfloat16")
     ]
     with ProcessPoolExecutor(args.workers) as pool:
         records = list(pool.map(run, jobs, [args.out] * len(jobs)))
+    records = [json.loads(f.read_text()) for f in sorted(args.out.glob("*.json"))]
     figure(records, args.out / "curves.png")
     print(f"commit {commit}; GPPO, float32 vs bfloat16 gradient products")
     print(f"{'env':22s} {'seed':>4s} {'products':>9s} {'last-10 train':>14s} {'eval (10 ep)':>13s}")
