@@ -11,7 +11,7 @@ Writes one JSON per run (every training episode's end step and return, the final
 to ``--out`` and a figure of the curves, then prints the summary table.
 
     python benchmarks/gppo_numerics.py [--out reports/gppo_numerics] [--workers 2]
-        [--walker-steps 300000] [--seeds 0 1 2] [--no-walker]
+        [--walker-steps 300000] [--seeds 0 1 2] [--walker-seeds 0]
 
 The table and the figure cover every run file in ``--out``, this invocation's and earlier ones.
 """
@@ -100,7 +100,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--walker-steps", type=int, default=300_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="pendulum seeds")
-    parser.add_argument("--no-walker", action="store_true", help="InvertedPendulum-v5 only")
+    parser.add_argument("--walker-seeds", type=int, nargs="*", default=[0], help="[] for none")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     commit = subprocess.run(
