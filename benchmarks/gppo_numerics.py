@@ -99,7 +99,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("reports/gppo_numerics"))
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--walker-steps", type=int, default=300_000)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="pendulum seeds")
+    parser.add_argument("--seeds", type=int, nargs="*", default=[0, 1, 2], help="[] for none")
     parser.add_argument("--walker-seeds", type=int, nargs="*", default=[0], help="[] for none")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
