@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -41,6 +42,28 @@ class EvalResult:
     @property
     def std(self) -> float:
         return float(self.returns.std())
+
+    @property
+    def distance_mean(self) -> float:
+        """Mean forward distance per episode; NaN for tasks without ``x_position``."""
+        return float(self.distances.mean())
+
+
+#: The columns of an evaluation's per-episode table (``evaluation.csv`` of runs and cells).
+EPISODE_TABLE_COLUMNS = ("perturbation", "episode", "return", "length", "distance")
+
+
+def episode_table(results: Sequence[EvalResult]) -> list[tuple[str, int, float, int, float]]:
+    """One row per episode of every result, in order: :data:`EPISODE_TABLE_COLUMNS`.
+
+    ``distance`` is the forward distance (NaN for tasks without ``x_position``), so a table
+    shows beside each return whether the policy moved or stood still.
+    """
+    return [
+        (str(res.env.perturbation), i, float(r), int(n), float(x))
+        for res in results
+        for i, (r, n, x) in enumerate(zip(res.returns, res.lengths, res.distances, strict=True))
+    ]
 
 
 def evaluate(

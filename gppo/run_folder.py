@@ -19,6 +19,7 @@ from typing import Any
 
 from gppo.checkpoint import load_training_state, save_training_state
 from gppo.errors import UsageError
+from gppo.evaluation import EPISODE_TABLE_COLUMNS, episode_table
 from gppo.run_core import RunOutput
 
 #: The files a finished run leaves in its folder.
@@ -96,14 +97,8 @@ class RunFolder:
                 )
             ),
         )
-        rows: list[tuple[str, int, float, int]] = []
-        for perturbation, ev in zip(plan.evaluation.perturbations, output.evaluations, strict=True):
-            rows.extend(
-                (str(perturbation), i, r, n)
-                for i, (r, n) in enumerate(zip(ev.returns, ev.lengths, strict=True))
-            )
         _write_csv(
-            self.path / "evaluation.csv", ["perturbation", "episode", "return", "length"], rows
+            self.path / "evaluation.csv", EPISODE_TABLE_COLUMNS, episode_table(output.evaluations)
         )
         summary = {
             "algorithm": plan.algorithm,

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -122,6 +124,32 @@ def test_version(tmp_path: Path) -> None:
     assert proc.stderr == ""
 
 
+def test_a_locomotion_run_records_each_evaluation_episodes_forward_distance(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gppo.agent import Agent
+    from gppo.envs import EnvSpec
+    from gppo.evaluation import evaluate
+    from gppo.run_core import EVAL_SEED_OFFSET
+
+    out = tmp_path / "run"
+    argv = [
+        "train", "--algo", "ppo", "--env", "Hopper-v5", "--steps", "128", "--num-envs", "2",
+        "--set", "rollout_steps=64", "--eval-episodes", "3", "--out", str(out),
+    ]  # fmt: skip
+    code, _, err = _run(argv, capsys)
+    assert code == 0, err
+    with (out / "evaluation.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    distances = [float(r["distance"]) for r in rows]
+    # The same evaluation again, from the saved agent: the engine's x_position differences.
+    agent = load_checkpoint(out / "checkpoint.pt").agent
+    assert isinstance(agent, Agent)
+    again = evaluate(agent, EnvSpec("Hopper-v5", num_envs=2), 3, seed=0 + EVAL_SEED_OFFSET)
+    np.testing.assert_allclose(distances, again.distances, rtol=0, atol=1e-9)
+    assert all(d != 0 for d in distances)
+
+
 def test_tiny_successful_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A 256-step PPO run writes its checkpoint, both evaluations, episodes and run.json."""
     out = tmp_path / "run"
@@ -142,6 +170,7 @@ def test_tiny_successful_run(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert [r["perturbation"] for r in rows] == ["nominal"] * 2 + ["gravity=0.5"] * 2
     assert [int(r["length"]) for r in rows] == [200] * 4
     assert all(float(r["return"]) <= 0 for r in rows)
+    assert all(math.isnan(float(r["distance"])) for r in rows)  # Pendulum has no x_position
 
     with (out / "training_episodes.csv").open(newline="") as f:
         assert next(csv.reader(f)) == ["episode", "return", "length"]

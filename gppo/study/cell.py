@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import logging
+import math
 import tempfile
 import time
 import traceback
@@ -21,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from gppo.algorithms import Checkpointing, Progress
-from gppo.evaluation import EvalResult
+from gppo.evaluation import EPISODE_TABLE_COLUMNS, EvalResult, episode_table
 from gppo.run_core import RunHooks, execute
 from gppo.study.plan import RunSpec
 from gppo.study.session import TrackingContext
@@ -67,10 +68,9 @@ class RunOutcome:
 def _evaluation_csv(results: Sequence[EvalResult]) -> str:
     out = io.StringIO()
     writer = csv.writer(out)
-    writer.writerow(["perturbation", "episode", "return", "length"])
-    for res in results:
-        for i, (r, n) in enumerate(zip(res.returns, res.lengths, strict=True)):
-            writer.writerow([str(res.env.perturbation), i, repr(float(r)), int(n)])
+    writer.writerow(EPISODE_TABLE_COLUMNS)
+    for perturbation, i, r, n, x in episode_table(results):
+        writer.writerow([perturbation, i, repr(r), n, repr(x)])
     return out.getvalue()
 
 
@@ -178,6 +178,8 @@ def execute_run(
                 ("length_mean", float(res.lengths.mean())),
             ):
                 buffer.add(metric_key("final", text, stat), value, steps)
+            if math.isfinite(res.distance_mean):  # tasks without x_position have none
+                buffer.add(metric_key("final", text, "distance_mean"), res.distance_mean, steps)
         buffer.add("train/env_steps", steps, steps)
         buffer.add("train/total_episodes", output.result.episodes, steps)
         buffer.close()
