@@ -336,6 +336,7 @@ class PlainProgress:
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.live import Live
 
+    from gppo.study.answer import answer_study
     from gppo.study.executors import make_executor
     from gppo.study.progress import every
     from gppo.study.runner import check_study, run_study, statuses
@@ -373,6 +374,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     for outcome in result.failed:
         out.print(f"  {outcome.status}: {outcome.name}: {outcome.error}")
+    answered = answer_study(spec, plan)
+    if answered is not None:
+        out.print(answered)
     return 1 if result.failed else 0
 
 
@@ -459,6 +463,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         write_report,
     )
     from gppo.analysis.settings import Settings
+    from gppo.study.answer import publish_answer
     from gppo.study.results import load_results, resolve_store
 
     reps = args.reps or (QUICK_REPS if args.quick else DEFAULT_REPS)
@@ -478,12 +483,15 @@ def cmd_report(args: argparse.Namespace) -> int:
     except EmptyStudyError as error:
         err.print(f"gppo-study: {error}")
         return 1
+    answered = publish_answer(uri, frames, options.settings, "report", folder)
     unused = len(frames.unfinished)
     out.print(
         f"report of study {spec.name!r}: {len(frames.finished)} runs used, {unused} not"
         f"{' (listed in the report)' if unused else ''}, {reps:,} bootstrap resamples; "
         f"open {folder}/report.html"
     )
+    if answered is not None:
+        out.print(answered)
     return 0
 
 

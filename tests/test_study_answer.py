@@ -1,0 +1,114 @@
+"""The study's answer on its MLflow parent run, from a real (tiny) study on a real sqlite store.
+
+``gppo-study run`` and ``gppo-study report`` put the headline numbers on the study's parent
+run; here they must be the report's own numbers to the last digit, move when the study gains a
+seed, and stay one point per key at one step (recomputed, not appended as history).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+
+from gppo.cli import main
+
+PPO = "{rollout_steps: 64, minibatch_size: 64, epochs: 2, hidden: [16, 16]}"
+GPPO = "{rollout_steps: 64, minibatch_size: 64, epochs: 2, num_inducing: 8, num_sigma_points: 2}"
+VARIANTS = {"nominal": "nominal", "gravity=0.5": "gravity:0.5"}  # as evaluated, as logged
+
+
+def _write_study(root: Path, seeds: int) -> Path:
+    study = root / "study.yaml"
+    study.write_text(f"""\
+name: answer
+output: {root / "out"}
+seeds: {seeds}
+algorithms:
+  - {{name: ppo, overrides: {PPO}}}
+  - {{name: gppo, overrides: {GPPO}}}
+environments:
+  - {{id: Pendulum-v1, steps: 400, num_envs: 2}}
+perturbations: {{train: [nominal], evaluate: [nominal, gravity=0.5]}}
+evaluation: {{episodes: 2}}
+executor: {{kind: local, workers: 2}}
+""")
+    return study
+
+
+def _parent(root: Path) -> tuple[MlflowClient, Run]:
+    client = MlflowClient(f"sqlite:///{root / 'out' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("answer")
+    assert experiment is not None
+    (parent,) = client.search_runs([experiment.experiment_id], "tags.`gppo.role` = 'study'")
+    return client, parent
+
+
+def _csv(report: Path, name: str) -> pd.DataFrame:
+    # Every digit as written: the report's CSVs hold floats in their shortest exact form.
+    return pd.read_csv(report / "tables" / f"{name}.csv", float_precision="round_trip")
+
+
+def _expected(report: Path) -> dict[str, float]:
+    """The headline metrics as the report's own tables hold them."""
+    out = {}
+    for r in _csv(report, "robustness").itertuples():
+        where = f"{r.algorithm}/{r.env}/{VARIANTS[r.eval_perturbation]}"
+        out |= {f"iqm/{where}": r.iqm, f"iqm_low/{where}": r.low, f"iqm_high/{where}": r.high}
+    improvement = _csv(report, "improvement")
+    for r in improvement[improvement["task"] == "all tasks"].itertuples():
+        out[f"p_improvement/{r.x}/{r.y}"] = r.point
+        out[f"p_improvement_low/{r.x}/{r.y}"] = r.low
+        out[f"p_improvement_high/{r.x}/{r.y}"] = r.high
+    return out
+
+
+def _check_against_report(root: Path, seeds: int) -> dict[str, float]:
+    """The parent run's metrics are the report's tables, digit for digit, each key one value at
+    step 0; the final table's IQM column is the nominal rows. Returns the metrics."""
+    report = root / "out" / "report"
+    client, parent = _parent(root)
+    metrics = {k: v for k, v in parent.data.metrics.items() if not k.startswith("system/")}
+    expected = _expected(report)
+    assert len(expected) == 2 * 2 * 3 + 3, sorted(expected)
+    assert metrics == expected
+    for r in _csv(report, "final").itertuples():
+        assert r.runs == seeds
+        for name, value in (("iqm", r.iqm), ("iqm_low", r.iqm_low), ("iqm_high", r.iqm_high)):
+            assert metrics[f"{name}/{r.algorithm}/{r.env}/nominal"] == value, name
+    for key in metrics:
+        steps = {m.step for m in client.get_metric_history(parent.info.run_id, key)}
+        assert steps == {0}, f"{key} was logged at steps {sorted(steps)}: a history, not a value"
+    tags = parent.data.tags
+    assert (tags["gppo.answer.by"], tags["gppo.answer.reps"]) == ("report", "1000")
+    assert tags["gppo.answer.runs"] == str(2 * seeds)
+    top = {a.path for a in client.list_artifacts(parent.info.run_id)}
+    assert {"report.html", "report.md", "tables", "figures", "provenance.json"} <= top, top
+    return metrics
+
+
+@pytest.mark.timeout(300)
+def test_the_parent_run_carries_the_reports_numbers_and_follows_the_study(tmp_path: Path) -> None:
+    study = _write_study(tmp_path, seeds=2)
+    assert main(["run", str(study)]) == 0
+    _, parent = _parent(tmp_path)
+    assert parent.data.tags["gppo.answer.by"] == "run"
+    assert parent.data.tags["gppo.answer.reps"] == "2000"
+    drafted = {k for k in parent.data.metrics if not k.startswith("system/")}
+    assert "iqm/gppo/Pendulum-v1/gravity:0.5" in drafted
+    assert "p_improvement/ppo/gppo" in drafted
+
+    assert main(["report", str(study), "--reps", "1000"]) == 0
+    before = _check_against_report(tmp_path, seeds=2)
+    assert drafted == set(before)
+
+    # The study grows by a seed: run its two new cells, report again.
+    _write_study(tmp_path, seeds=3)
+    assert main(["run", str(study)]) == 0
+    assert main(["report", str(study), "--reps", "1000"]) == 0
+    after = _check_against_report(tmp_path, seeds=3)
+    moved = [k for k in after if after[k] != before[k]]
+    assert any(k.startswith("iqm/") for k in moved), "a third seed left every IQM unchanged"
