@@ -24,7 +24,7 @@ from mlflow.tracking import MlflowClient
 from gppo.cli import main
 
 #: Metrics that measure wall time, which no resumed run reproduces.
-TIMED = ("sps", "time/")
+TIMED = ("sps", "time/", "system/")
 
 
 def _study(folder: Path) -> Path:

@@ -358,6 +358,14 @@ CASES = [
         id="bool-type",
     ),
     pytest.param(
+        "seeds: 2\n",
+        "seeds: 2\nsystem_metrics: sometimes\n",
+        "system_metrics",
+        "system_metrics: sometimes",
+        "valid boolean, got 'sometimes'",
+        id="system-metrics-type",
+    ),
+    pytest.param(
         "  - id: InvertedPendulum-v5",
         "  - id: InvertedPendulum-v9",
         "environments.1.id",

@@ -26,6 +26,7 @@ from mlflow.exceptions import MlflowException
 from gppo.algorithms import Checkpointing, Progress, train
 from gppo.checkpoint import save_checkpoint
 from gppo.evaluation import EvalResult, evaluate
+from gppo.study import system_metrics
 from gppo.study.plan import RunSpec
 from gppo.study.provenance import package_versions
 from gppo.study.states import StateMarker, StatePolicy, read_marker
@@ -53,13 +54,15 @@ EVAL_SEED_OFFSET = 10_000
 @dataclass(frozen=True)
 class TrackingContext:
     """Where a worker records its run: the store, the experiment, the study's parent run, and
-    where (and how often) runs save their resumable training state (``None``: they do not)."""
+    where (and how often) runs save their resumable training state (``None``: they do not),
+    and whether runs record their system metrics (:mod:`gppo.study.system_metrics`)."""
 
     uri: str
     experiment_id: str
     parent_run_id: str
     provenance: Mapping[str, str]
     states: StatePolicy | None = None
+    system_metrics: bool = False
 
 
 @dataclass(frozen=True)
@@ -213,6 +216,7 @@ def execute_run(
             run_name=run.name,
         )
         run_id = mlflow_run.info.run_id
+    system_metrics.start(run_id, context.uri, context.system_metrics, resumed_id is not None)
     handler, log_buffer = _capture_logs()
     buffer: MetricBuffer | None = None
     try:
@@ -365,6 +369,7 @@ def _finish(
     tb: str | None,
 ) -> None:
     """Upload the log (and traceback), then mark the run terminated with ``status``."""
+    system_metrics.stop(run_id)
     logging.getLogger("gppo").removeHandler(handler)
     try:
         store.call(store.client.log_text, run_id, log_buffer.getvalue(), "run.log")

@@ -175,7 +175,9 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
                 if stale.info.status != "FINISHED" and stale.info.run_id != keep:
                     store.call(store.client.delete_run, stale.info.run_id)
             todo.append(run)
-        context = TrackingContext(store.uri, experiment_id, parent, provenance, states)
+        context = TrackingContext(
+            store.uri, experiment_id, parent, provenance, states, spec.system_metrics
+        )
         status = "KILLED"
         try:
             result.outcomes = executor.run(todo, context, events)

@@ -304,6 +304,10 @@ class StudySpec(Section):
     checkpoint: CheckpointSpec = Field(default_factory=CheckpointSpec)
     """When runs save their resumable state (not part of a run's config hash: how often a run
     is saved does not change what it computes)."""
+    system_metrics: StrictBool = True
+    """Record each run's CPU, memory, disk, network and (where present) GPU use over time in
+    MLflow (``system/*`` metrics, :mod:`gppo.study.system_metrics`); ``false``: none. Not part
+    of a run's config hash."""
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
     tuning: TuningSpec | None = None
