@@ -406,7 +406,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
     spec = load_study(args.study)
-    job = tuning_job(spec, args.storage)
+    job = tuning_job(spec, args.storage, args.workers)
     check_tuning(job, Path(args.export) if args.export else None)
     t = job.tuning
     out.print(
@@ -607,7 +607,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("tune", help="tune hyperparameters with Optuna (the tuning section)")
     sp.add_argument("study", help="the study file (study.yaml) with a tuning section")
     sp.add_argument("--workers", type=_positive_int, default=1, help="trials run in parallel")
-    sp.add_argument("--storage", help="Optuna storage URL (default sqlite <output>/optuna.db)")
+    sp.add_argument(
+        "--storage",
+        help="Optuna storage: a database URL or a journal file's path (default "
+        "<output>/optuna.db, or <output>/optuna.journal for more than 2 workers)",
+    )
     sp.add_argument("--export", metavar="PATH", help="write the best parameters to this file")
     _add_status_interval(sp)
     sp.set_defaults(func=cmd_tune)

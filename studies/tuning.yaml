@@ -28,7 +28,11 @@
 #   objective         mean (default) or iqm of the seeds' final evaluation returns.
 #   evaluate          dynamics the objective is evaluated under (default [nominal]); several
 #                     are averaged: tune for robustness with [nominal, gravity=0.5, gravity=1.5].
-#   storage           an Optuna storage URL (default sqlite:///<output>/optuna.db).
+#   storage           an Optuna storage: a database URL (sqlite:///runs/x/optuna.db,
+#                     postgresql://...) or an Optuna journal file's path (runs/x/optuna.journal,
+#                     relative to the working directory). Default: <output>/optuna.db, or
+#                     <output>/optuna.journal when `tune --workers` is above 2 (a search
+#                     already in either file stays there).
 #
 # The search is an Optuna study named <study>/<algorithm>/<env>/<hash of what decides a
 # trial's score>: changing the space, the budget, the seeds or the evaluation starts a new

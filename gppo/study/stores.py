@@ -63,11 +63,17 @@ def check_tracking_store(uri: str) -> None:
 
 def check_optuna_storage(url: str) -> None:
     """Check the Optuna storage ``url`` before it is opened (a sqlite file as
-    :func:`check_tracking_store` does; other databases are left to Optuna).
+    :func:`check_tracking_store` does, a journal file as
+    :func:`~gppo.study.tuning.journal.check_journal`; other databases are left to Optuna).
 
     Raises:
         UsageError: one line naming the file and the cause.
     """
+    if "://" not in url:
+        from gppo.study.tuning.journal import check_journal
+
+        check_journal(Path(url), "Optuna journal")
+        return
     path = _sqlite_file(url)
     if path is not None:
         check_sqlite(path, "Optuna storage", OPTUNA_TABLES)

@@ -13,6 +13,7 @@ from typing import Any
 from gppo.errors import UsageError
 from gppo.study.plan import canonical_json
 from gppo.study.spec import EvaluationSpec, StudySpec
+from gppo.study.tuning.journal import default_storage, is_journal, journal_path_problem
 from gppo.study.tuning.spec import TuningSpec
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,7 @@ class TuningJob:
         tuning: the ``tuning`` section.
         base: the overrides every trial starts from (the study's own for that algorithm/env).
         evaluation: final and periodic evaluation settings (the study's ``evaluation``).
-        storage: the Optuna storage URL.
+        storage: the Optuna storage: a database URL or a journal file's absolute path.
         tracking_uri: the MLflow store.
         output: the study's folder (locks, default storage, report figures).
         source: the study file (``None`` for a study built in code).
@@ -80,14 +81,22 @@ class TuningJob:
         return f"{self.study}/{self.tuning.algorithm}/{self.tuning.env}/{digest}"
 
 
-def tuning_job(spec: StudySpec, storage: str | None = None) -> TuningJob:
-    """The study's tuning job; ``storage`` overrides the study file's (and the default)."""
+def tuning_job(spec: StudySpec, storage: str | None = None, workers: int = 1) -> TuningJob:
+    """The study's tuning job; ``storage`` overrides the study file's, and without either the
+    default depends on ``workers`` (:func:`~gppo.study.tuning.journal.default_storage`). A
+    journal file's path is made absolute (relative to the working directory).
+
+    Raises:
+        UsageError: the study has no tuning section, or ``storage`` cannot name a journal file.
+    """
     if spec.tuning is None:
         raise UsageError(f"study {spec.name!r} has no tuning section (see studies/tuning.yaml)")
     output = Path(spec.output).resolve()
-    url = storage or spec.tuning.storage or f"sqlite:///{(output / 'optuna.db').as_posix()}"
-    if "://" not in url:
-        raise UsageError(f"--storage {url!r} is not a SQLAlchemy URL (sqlite:///path/optuna.db)")
+    url = storage or spec.tuning.storage or default_storage(output, workers)
+    if is_journal(url):
+        if (problem := journal_path_problem(url)) is not None:
+            raise UsageError(f"--storage {url}: {problem}")
+        url = str(Path(url).resolve())
     return TuningJob(
         spec.name,
         spec.tuning,

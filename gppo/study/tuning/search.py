@@ -7,6 +7,7 @@ import json
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,8 @@ from gppo.errors import UsageError
 from gppo.study.stores import check_optuna_storage
 from gppo.study.tracking import sqlite_path
 from gppo.study.tuning.job import TuningJob
+from gppo.study.tuning.journal import is_journal
+from gppo.study.tuning.journal_storage import HeartbeatJournalStorage
 from gppo.study.tuning.spec import CategoricalParam, FloatParam, IntParam, TuningSpec
 
 log = logging.getLogger(__name__)
@@ -29,24 +32,29 @@ _USED = (TrialState.COMPLETE, TrialState.PRUNED, TrialState.RUNNING)
 
 
 def open_study(job: TuningJob) -> optuna.Study:
-    """The job's Optuna study, created on first use, with heartbeats on (sqlite or any RDB).
+    """The job's Optuna study, created on first use, with heartbeats on (sqlite or any RDB, or
+    a journal file: :mod:`gppo.study.tuning.journal`).
 
     Raises:
         UsageError: the storage is refused by
             :func:`~gppo.study.stores.check_optuna_storage`, or cannot be opened.
     """
     check_optuna_storage(job.storage)
-    db = sqlite_path(job.storage)
+    db = Path(job.storage) if is_journal(job.storage) else sqlite_path(job.storage)
     if db is not None:
         db.parent.mkdir(parents=True, exist_ok=True)
+    storage: optuna.storages.BaseStorage
     try:
         with warnings.catch_warnings():
             # Heartbeats have been "experimental" since Optuna 2.9; they are what fails the
             # trials of a dead process, so we rely on them (pinned in constraints.txt).
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            storage = optuna.storages.RDBStorage(
-                job.storage, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S
-            )
+            if is_journal(job.storage):
+                storage = HeartbeatJournalStorage(Path(job.storage), HEARTBEAT_S, GRACE_S)
+            else:
+                storage = optuna.storages.RDBStorage(
+                    job.storage, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S
+                )
     except Exception as err:  # a bad URL or an unreachable database: say which
         raise UsageError(f"cannot open the Optuna storage {job.storage!r}: {err}") from None
     return optuna.create_study(

@@ -53,6 +53,7 @@ from gppo.study.sections import (
     distinct_seeds,
     seed_list,
 )
+from gppo.study.tuning.journal import is_journal, journal_path_problem
 
 #: A number where a float is expected: ``3``, ``0.5`` or ``1e-3`` (not ``true``).
 Number = StrictInt | StrictFloat
@@ -201,7 +202,10 @@ class TuningSpec(Section):
     """Dynamics the objective is evaluated under (the study's ``evaluation`` section says how
     many episodes, and how often during training: the pruner's intermediate values)."""
     storage: StrictStr | None = None
-    """An Optuna storage (SQLAlchemy URL); default ``sqlite:///<output>/optuna.db``."""
+    """An Optuna storage: a SQLAlchemy URL (``sqlite:///path/optuna.db``) or a journal file's
+    path (``runs/x/optuna.journal``, relative to the working directory); default
+    ``<output>/optuna.db``, or ``<output>/optuna.journal`` for more than 2 workers
+    (:mod:`gppo.study.tuning.journal`)."""
 
     @field_validator("algorithm")
     @classmethod
@@ -237,12 +241,9 @@ class TuningSpec(Section):
 
     @field_validator("storage")
     @classmethod
-    def _sqlalchemy_url(cls, url: str | None) -> str | None:
-        if url is not None and "://" not in url:
-            raise ValueError(
-                f"{url!r} is not a SQLAlchemy URL: write sqlite:///path/optuna.db or "
-                "postgresql://user@host/db"
-            )
+    def _url_or_journal(cls, url: str | None) -> str | None:
+        if url is not None and is_journal(url) and (problem := journal_path_problem(url)):
+            raise ValueError(f"{url!r} {problem}")
         return url
 
     @model_validator(mode="after")
