@@ -90,6 +90,11 @@ evaluation:
 # for bit, in the same MLflow runs. {every: null} saves none. Not part of a run's config hash.
 checkpoint: {every: 50000, seconds: 300}
 
+# Each run's MLflow run records CPU, memory, disk and network use (and GPU use with the [gpu]
+# extra on an NVIDIA machine) over time, MLflow's system metrics, every 10 s. false: none. Not
+# part of a run's config hash.
+system_metrics: true
+
 executor:
   kind: local
   workers: 2
