@@ -8,7 +8,7 @@ Then it starts ``mlflow ui`` on the study's store on a free local port, waits fo
 endpoint, opens the parent run's page in Chromium (``--headless --screenshot``, with a virtual
 time budget so that the React UI has rendered) and writes the PNG.
 
-    python benchmarks/mlflow_ui_screenshot.py [--study FILE] [--out reports/mlflow_ui/parent_run.png]
+    python benchmarks/mlflow_ui_screenshot.py [--study FILE] [--out PNG] [--size W,H]
 
 Chromium: Debian's ``chromium`` package (``apt-get install chromium``), or any Chromium or
 Chrome binary given with ``--chromium``.
