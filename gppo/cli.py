@@ -483,7 +483,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     except EmptyStudyError as error:
         err.print(f"gppo-study: {error}")
         return 1
-    answered = publish_answer(uri, frames, options.settings, "report", folder)
+    # A store given with --store is read, not written (a copy's artifacts live elsewhere).
+    answered = (
+        None if args.store else publish_answer(uri, frames, options.settings, "report", folder)
+    )
     unused = len(frames.unfinished)
     out.print(
         f"report of study {spec.name!r}: {len(frames.finished)} runs used, {unused} not"

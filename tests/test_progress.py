@@ -90,7 +90,8 @@ def test_run_prints_plain_progress_when_stdout_is_a_file(tmp_path: Path) -> None
     # Lines that come while the study runs, not a summary printed at its end.
     assert status, "\n".join(lines)
     assert status[0] < max(ends), "\n".join(lines)
-    assert lines[-1] == "done: 2 finished, 0 failed, 0 already finished (skipped)"
+    assert lines[-2] == "done: 2 finished, 0 failed, 0 already finished (skipped)"
+    assert re.fullmatch(r"the study's parent run \w+ carries \d+ headline metrics .*", lines[-1])
 
 
 @pytest.mark.timeout(120)
