@@ -287,6 +287,7 @@ class PlainProgress:
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.live import Live
 
+    from gppo.study.answer import answer_study
     from gppo.study.executors import make_executor
     from gppo.study.progress import every
     from gppo.study.runner import check_study, run_study, statuses
@@ -324,6 +325,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     for outcome in result.failed:
         out.print(f"  {outcome.status}: {outcome.name}: {outcome.error}")
+    answered = answer_study(spec, plan)
+    if answered is not None:
+        out.print(answered)
     return 1 if result.failed else 0
 
 
@@ -353,7 +357,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
     spec = load_study(args.study)
-    job = tuning_job(spec, args.storage)
+    job = tuning_job(spec, args.storage, args.workers)
     check_tuning(job, Path(args.export) if args.export else None)
     t = job.tuning
     out.print(
@@ -410,6 +414,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         write_report,
     )
     from gppo.analysis.settings import Settings
+    from gppo.study.answer import publish_answer
     from gppo.study.results import load_results, resolve_store
 
     reps = args.reps or (QUICK_REPS if args.quick else DEFAULT_REPS)
@@ -429,12 +434,18 @@ def cmd_report(args: argparse.Namespace) -> int:
     except EmptyStudyError as error:
         err.print(f"gppo-study: {error}")
         return 1
+    # A store given with --store is read, not written (a copy's artifacts live elsewhere).
+    answered = (
+        None if args.store else publish_answer(uri, frames, options.settings, "report", folder)
+    )
     unused = len(frames.unfinished)
     out.print(
         f"report of study {spec.name!r}: {len(frames.finished)} runs used, {unused} not"
         f"{' (listed in the report)' if unused else ''}, {reps:,} bootstrap resamples; "
         f"open {folder}/report.html"
     )
+    if answered is not None:
+        out.print(answered)
     return 0
 
 
@@ -560,7 +571,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("tune", help="tune hyperparameters with Optuna (the tuning section)")
     sp.add_argument("study", help="the study file (study.yaml) with a tuning section")
     sp.add_argument("--workers", type=_positive_int, default=1, help="trials run in parallel")
-    sp.add_argument("--storage", help="Optuna storage URL (default sqlite <output>/optuna.db)")
+    sp.add_argument(
+        "--storage",
+        help="Optuna storage: a database URL or a journal file's path (default "
+        "<output>/optuna.db, or <output>/optuna.journal for more than 2 workers)",
+    )
     sp.add_argument("--export", metavar="PATH", help="write the best parameters to this file")
     _add_status_interval(sp)
     sp.set_defaults(func=cmd_tune)

@@ -24,6 +24,7 @@ from typing import Any
 from gppo.algorithms import Checkpointing, Progress
 from gppo.evaluation import EPISODE_TABLE_COLUMNS, EvalResult, episode_table
 from gppo.run_core import RunHooks, execute
+from gppo.study import system_metrics
 from gppo.study.plan import RunSpec
 from gppo.study.session import TrackingContext
 from gppo.study.states import StateMarker, StatePolicy, read_marker
@@ -130,6 +131,7 @@ def execute_run(
     else:
         tags = cell_tags(run, context.parent_run_id, context.provenance)
         run_id = store.create_run(context.experiment_id, tags, run.name)
+    system_metrics.start(run_id, context.uri, context.system_metrics, resumed_id is not None)
     handler, log_buffer = _capture_logs()
     buffer: MetricBuffer | None = None
     try:
@@ -271,6 +273,7 @@ def _finish(
     tb: str | None,
 ) -> None:
     """Upload the log (and traceback), then mark the run terminated with ``status``."""
+    system_metrics.stop(run_id)
     logging.getLogger("gppo").removeHandler(handler)
     try:
         store.log_text(run_id, log_buffer.getvalue(), "run.log")

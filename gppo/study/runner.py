@@ -140,7 +140,7 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
                 if stale.info.status != "FINISHED" and stale.info.run_id != keep:
                     store.delete(stale.info.run_id)
             todo.append(run)
-        result.outcomes = executor.run(todo, session.context(states), events)
+        result.outcomes = executor.run(todo, session.context(states, spec.system_metrics), events)
         session.status = "FAILED" if result.failed else "FINISHED"
     return result
 

@@ -26,14 +26,16 @@ from gppo.study.tracking import Store
 
 @dataclass(frozen=True)
 class TrackingContext:
-    """Where a worker records its run: the store, the experiment, the session's parent run, and
-    where (and how often) runs save their resumable training state (``None``: they do not)."""
+    """Where a worker records its run: the store, the experiment, the session's parent run,
+    where (and how often) runs save their resumable training state (``None``: they do not), and
+    whether runs record their system metrics (:mod:`gppo.study.system_metrics`)."""
 
     uri: str
     experiment_id: str
     parent_run_id: str
     provenance: Mapping[str, str]
     states: StatePolicy | None = None
+    system_metrics: bool = False
 
 
 @contextmanager
@@ -79,10 +81,17 @@ class Session:
     parent_is_new: bool
     status: str = "KILLED"
 
-    def context(self, states: StatePolicy | None = None) -> TrackingContext:
+    def context(
+        self, states: StatePolicy | None = None, system_metrics: bool = False
+    ) -> TrackingContext:
         """What the session's workers need to record their runs."""
         return TrackingContext(
-            self.store.uri, self.experiment_id, self.parent_run_id, self.provenance, states
+            self.store.uri,
+            self.experiment_id,
+            self.parent_run_id,
+            self.provenance,
+            states,
+            system_metrics,
         )
 
 

@@ -328,6 +328,10 @@ class Store:
         """Store the file at ``path`` as an artifact of the run."""
         self.call(self._client.log_artifact, run_id, str(path))
 
+    def log_artifacts(self, run_id: str, folder: str | Path, artifact_path: str) -> None:
+        """Store every file under ``folder`` as artifacts of the run, under ``artifact_path``."""
+        self.call(self._client.log_artifacts, run_id, str(folder), artifact_path)
+
     def download_artifact(self, run_id: str, name: str, into: str | Path) -> Path:
         """Copy the run's artifact ``name`` into the folder ``into``; returns its local path."""
         return Path(self.call(self._client.download_artifacts, run_id, name, str(into)))
