@@ -106,11 +106,11 @@ def main() -> None:
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
     ).stdout.strip()
-    jobs = (
-        []
-        if args.no_walker
-        else [("Walker2d-v5", args.walker_steps, 0, p) for p in ("float32", "bfloat16")]
-    )
+    jobs = [
+        ("Walker2d-v5", args.walker_steps, s, p)
+        for s in args.walker_seeds
+        for p in ("float32", "bfloat16")
+    ]
     jobs += [
         ("InvertedPendulum-v5", 100_000, s, p) for s in args.seeds for p in ("float32", "bfloat16")
     ]

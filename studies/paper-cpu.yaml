@@ -21,8 +21,7 @@
 #     normalised by running statistics (SB3 without VecNormalize normalises neither; the paper
 #     does not say whether VecNormalize was used), a state-independent log-std as SB3's.
 #   - DDPG (in studies/paper.yaml, not in the paper) is left out to fit the budget.
-#   - GPPO uses bfloat16 gradient products where the CPU has matrix units (the engine's
-#     default, recorded with each run); everything else is the authors' Walker2d settings.
+#   - GPPO: the authors' Walker2d settings, float32 throughout (the engine's default).
 
 name: paper-cpu
 

@@ -136,7 +136,7 @@ def test_the_choice_reaches_every_layer_and_the_run_record() -> None:
         _, result = train("gppo", env, 0, Budget(32), overrides | {"gradient_products": choice})
         assert result.numerics == {"gradient_products": choice}
     _, result = train("gppo", env, 0, Budget(32), overrides)
-    assert result.numerics == {"gradient_products": resolve("auto")}
+    assert result.numerics == {"gradient_products": "float32"}  # the default
 
 
 def test_ddpg_update_products_in_bf16_stay_close_to_float64() -> None:

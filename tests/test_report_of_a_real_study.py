@@ -156,9 +156,7 @@ def test_the_report_has_its_sections_and_figures(real_study: Path) -> None:
 
 
 def test_each_run_records_its_arithmetic_and_the_report_says_it(real_study: Path) -> None:
-    from gppo.models.matmul_precision import resolve
-
-    expected = {"gppo": f"gradient_products={resolve('auto')}", "ppo": None}
+    expected = {"gppo": "gradient_products=float32", "ppo": None}  # GPPO's default
     client, _, _ = next(iter(_cells(real_study).values()))
     for (algorithm, _), (_, run_id, _) in _cells(real_study).items():
         tags = client.get_run(run_id).data.tags

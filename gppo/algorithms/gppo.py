@@ -94,11 +94,13 @@ class GPPOConfig:
     normalize_obs: bool = True
     normalize_values: bool = True
     adam_eps: float = 1e-5
-    gradient_products: MatmulArithmetic = "auto"
+    gradient_products: MatmulArithmetic = "float32"
     """Arithmetic of the DSPP backward's two large products (``gppo.models.matmul_precision``):
     ``"bfloat16"`` uses the CPU's bfloat16 matrix units (inputs rounded, float32 accumulation;
     forwards stay float32), ``"float32"`` never does, ``"auto"`` takes bfloat16 where the CPU
-    has those units. The resolved choice is recorded with the run (``TrainResult.numerics``)."""
+    has those units. The default is float32: bfloat16 saved 0-15% of a Walker2d-v5 minibatch
+    here and its effect on learning is not settled (benchmarks/gppo_numerics.py). The resolved
+    choice is recorded with the run (``TrainResult.numerics``)."""
 
     def __post_init__(self) -> None:
         positive = (

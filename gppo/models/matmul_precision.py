@@ -24,7 +24,9 @@ holds them against float64), so DDPG's default stays float32 until a learning ch
 
 ``"auto"`` takes bfloat16 where the CPU has those units and float32 elsewhere (a CPU without them
 gains nothing and, emulating bfloat16, could lose), so a run's numerics depend on its machine:
-the resolved choice is recorded with every run.
+the resolved choice is recorded with every run. Both GPPO and DDPG default to float32: the
+measured gain was small (GPPO) or the gradients too coarse (DDPG) to change a default whose
+results are the same on every machine.
 """
 
 from __future__ import annotations
