@@ -7,7 +7,7 @@ Reported: env-steps/s (median over rounds) and the ratio ours/SB3, plus the env 
 (random actions through the same vector env) as the ceiling.
 
     python benchmarks/throughput.py [--reps 3] [--ppo-steps 16384] [--ddpg-steps 5000]
-                                    [--only ppo|ddpg]
+                                    [--only ppo|ddpg] [--update-matmuls float32|bfloat16]
 
 Differences that remain, all of which cost *us* time: our PPO also normalises observations and
 value targets (SB3's PPO does neither without VecNormalize).
@@ -87,8 +87,9 @@ def sb3_ppo(steps: int) -> None:
     model.learn(steps)
 
 
-def ours_ddpg(steps: int) -> None:
+def ours_ddpg(steps: int, update_matmuls: str = "float32") -> None:
     overrides = {
+        "update_matmuls": update_matmuls,
         "batch_size": DDPG["batch"],
         "hidden": DDPG["hidden"],
         "start_steps": DDPG["learning_starts"],
@@ -151,14 +152,24 @@ def main() -> None:
     parser.add_argument("--ppo-steps", type=int, default=16384)
     parser.add_argument("--ddpg-steps", type=int, default=5000)
     parser.add_argument("--only", choices=["ppo", "ddpg"], help="measure one algorithm only")
+    parser.add_argument(
+        "--update-matmuls",
+        choices=["float32", "bfloat16"],
+        default="float32",
+        help="our DDPG's update arithmetic (gppo.models.matmul_precision)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
+
+    def ddpg(steps: int) -> None:
+        ours_ddpg(steps, args.update_matmuls)
+
     pairs = {
         "PPO": (ours_ppo, sb3_ppo, args.ppo_steps, PPO["num_envs"]),
-        "DDPG": (ours_ddpg, sb3_ddpg, args.ddpg_steps, 1),
+        "DDPG": (ddpg, sb3_ddpg, args.ddpg_steps, 1),
         # The same update ratio (one gradient step per env step) on SB3's default schedule:
         # train_freq=1, gradient_steps=1.
-        "DDPG (SB3 train_freq=1)": (ours_ddpg, lambda s: sb3_ddpg(s, every=1), args.ddpg_steps, 1),
+        "DDPG (SB3 train_freq=1)": (ddpg, lambda s: sb3_ddpg(s, every=1), args.ddpg_steps, 1),
     }
     print(f"{ENV}, one torch thread, {args.reps} alternating rounds; env-steps/s")
     for name, (ours, theirs, steps, num_envs) in pairs.items():
