@@ -21,8 +21,9 @@ import pytest
 from mlflow.entities import Metric
 
 from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
+from gppo.envs.perturbations import gravity_scale
 from gppo.study.plan import RunSpec, expand
-from gppo.study.results import gravity_scale, load_results, resolve_store, study_hash
+from gppo.study.results import load_results, resolve_store, study_hash
 from gppo.study.spec import load_study
 from gppo.study.tracking import Store, cell_tags, flatten, metric_key, study_tags
 

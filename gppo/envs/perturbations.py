@@ -273,3 +273,29 @@ def _recompute_constants(model: Any, data: Any) -> None:
         model.stat.meaninertia = float(np.mean(np.diag(full)))
     if model.nbody > 1:
         model.stat.meanmass = float(np.mean(model.body_mass[1:]))
+
+
+#: MuJoCo's default gravity magnitude, m/s^2: every Gymnasium MuJoCo task uses (0, 0, -9.81).
+MUJOCO_GRAVITY = 9.81
+
+
+def gravity_scale(env_id: str, text: str) -> float:
+    """The gravity magnitude of a perturbation relative to the env's default, for the
+    robustness curves: 1.0 for ``nominal``, 0.5 for ``gravity=0.5``, 1.62/9.81 for
+    ``gravity=moon`` on a MuJoCo task; NaN if the perturbation is not a pure change of
+    vertical gravity (mass, friction, a tilted vector)."""
+    perturbation = parse_perturbation(text)
+    if perturbation.is_nominal:
+        return 1.0
+    gravity = perturbation.get(Gravity)
+    if gravity is None or len(perturbation.items) != 1:
+        return math.nan
+    assert isinstance(gravity, Gravity)
+    if gravity.scale is not None:
+        return gravity.scale
+    assert gravity.vector is not None
+    gx, gy, gz = gravity.vector
+    if gx != 0 or gy != 0 or gz >= 0:
+        return math.nan
+    default = GRAVITY_KWARG_ENVS.get(env_id, ("", MUJOCO_GRAVITY))[1]
+    return -gz / default

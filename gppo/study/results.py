@@ -39,7 +39,7 @@ from gppo.analysis.frames import (
     StudyFrames,
     empty_frame,
 )
-from gppo.envs.perturbations import GRAVITY_KWARG_ENVS, Gravity, parse_perturbation
+from gppo.envs.perturbations import gravity_scale
 from gppo.errors import UsageError
 from gppo.study.plan import Plan, RunSpec, canonical_json
 from gppo.study.provenance import git_provenance, package_versions
@@ -59,8 +59,6 @@ log = logging.getLogger(__name__)
 
 #: ``on_stage(message)``: hears what is being read, a line per stage (the CLI prints it).
 StageSink = Callable[[str], None]
-#: MuJoCo's default gravity magnitude, m/s^2: every Gymnasium MuJoCo task uses (0, 0, -9.81).
-MUJOCO_GRAVITY = 9.81
 #: Packages whose versions decide the report's statistics (the runs' own are in their tags).
 REPORT_PACKAGES = ("gppo-study", "rliable", "arch", "numpy", "scipy", "pandas", "matplotlib")
 #: The final evaluation's summary metrics of each perturbation: ``final/<pert>/<stat>``.
@@ -84,28 +82,6 @@ def resolve_store(spec: StudySpec, store: str | None) -> str:
     if not path.is_file():
         raise UsageError(f"--store {store}: no MLflow sqlite store there (expected mlflow.db)")
     return f"sqlite:///{path.resolve().as_posix()}"
-
-
-def gravity_scale(env_id: str, text: str) -> float:
-    """The gravity magnitude of a perturbation relative to the env's default, for the
-    robustness curves: 1.0 for ``nominal``, 0.5 for ``gravity=0.5``, 1.62/9.81 for
-    ``gravity=moon`` on a MuJoCo task; NaN if the perturbation is not a pure change of
-    vertical gravity (mass, friction, a tilted vector)."""
-    perturbation = parse_perturbation(text)
-    if perturbation.is_nominal:
-        return 1.0
-    gravity = perturbation.get(Gravity)
-    if gravity is None or len(perturbation.items) != 1:
-        return math.nan
-    assert isinstance(gravity, Gravity)
-    if gravity.scale is not None:
-        return gravity.scale
-    assert gravity.vector is not None
-    gx, gy, gz = gravity.vector
-    if gx != 0 or gy != 0 or gz >= 0:
-        return math.nan
-    default = GRAVITY_KWARG_ENVS.get(env_id, ("", MUJOCO_GRAVITY))[1]
-    return -gz / default
 
 
 def study_hash(plan: Plan) -> str:
