@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gppo.analysis import curves, summary
+from gppo.analysis import curves, summary, tables
 from gppo.analysis.frames import (
     CELL_COLUMNS,
     CURVE_COLUMNS,
@@ -77,7 +77,12 @@ def frames(
                         "gravity_scale": 1.0 if pert == "nominal" else 0.5,
                         "return_mean": mean,
                         "return_std": 1.0,
-                        "length_mean": 10.0,
+                        "length_mean": 10.0 + seed if pert == "nominal" else 5.0,
+                        # Hopper-v5 moves: seed s walks s + 1 (half of it under a perturbation);
+                        # other tasks report no x_position.
+                        "distance_mean": (seed + 1.0) * (1.0 if pert == "nominal" else 0.5)
+                        if env.startswith("Hopper")
+                        else math.nan,
                     }
                 )
                 for episode, r in enumerate((mean - 1.0, mean + 1.0)):
@@ -166,6 +171,26 @@ def test_normalisation_and_the_rectangular_matrix() -> None:
     np.testing.assert_allclose(matrix.scores["b"], [[1.0, 0.25]])
     assert matrix.dropped == {"a": 1, "b": 1}
     assert matrix.known is False
+
+
+def test_robustness_rows_say_how_long_and_how_far_the_agents_went() -> None:
+    data = frames(
+        {("a", "Hopper-v5"): [10.0, 20.0, 30.0], ("a", "Pendulum-v1"): [1.0, 2.0]},
+        evaluate=("nominal", "gravity=0.5"),
+    )
+    robust = summary.robustness_estimates(data, SETTINGS).set_index(["label", "eval_perturbation"])
+    hopper_nominal = robust.loc[("Hopper-v5", "nominal")]
+    assert hopper_nominal["length"] == pytest.approx(np.mean([10.0, 11.0, 12.0]))
+    assert hopper_nominal["distance"] == pytest.approx(np.mean([1.0, 2.0, 3.0]))
+    assert robust.loc[("Hopper-v5", "gravity=0.5"), "distance"] == pytest.approx(1.0)
+    assert robust.loc[("Hopper-v5", "gravity=0.5"), "length"] == pytest.approx(5.0)
+    assert math.isnan(robust.loc[("Pendulum-v1", "nominal"), "distance"])
+    table = tables.robustness_table(summary.robustness_estimates(data, SETTINGS), "nominal")
+    shown = table.display.set_index(["task", "evaluated on"])
+    assert shown.loc[("Hopper-v5", "nominal"), "forward distance"] == "2.00"
+    assert shown.loc[("Hopper-v5", "nominal"), "episode length"] == "11"
+    assert shown.loc[("Pendulum-v1", "nominal"), "forward distance"] == tables.EMPTY
+    assert any("standing still" in note for note in table.notes)
 
 
 def test_robustness_change_and_evaluation_pooling() -> None:

@@ -40,6 +40,7 @@ FINAL_COLUMNS = (
     "return_mean",  # the final evaluation's mean return (MLflow final/<pert>/return_mean)
     "return_std",  # its std over episodes (population std, ddof 0)
     "length_mean",  # its mean episode length
+    "distance_mean",  # its mean forward distance (x_position change; NaN without x_position)
 )
 
 #: Columns of :attr:`StudyFrames.episodes`, one row per final evaluation episode.

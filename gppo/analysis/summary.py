@@ -248,14 +248,28 @@ def improvement_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFra
     )
 
 
+def _behaviour(table: pd.DataFrame, key: tuple[str, str, str, str]) -> dict[str, float]:
+    """``length`` and ``distance`` of one robustness row (NaN when the cell has no run)."""
+    if key not in table.index:
+        return {"length": math.nan, "distance": math.nan}
+    row = table.loc[key]
+    return {"length": float(row["length_mean"]), "distance": float(row["distance_mean"])}
+
+
 def robustness_estimates(
     frames: StudyFrames, settings: Settings, cells: CellEstimates | None = None
 ) -> pd.DataFrame:
     """Per algorithm x task x evaluation perturbation: IQM of the runs' final mean returns
-    with its CI, their mean and std over seeds, and the IQM's change from the reference."""
+    with its CI, their mean and std over seeds, the IQM's change from the reference, and what
+    the agents did beside what they scored: the mean episode length and forward distance over
+    the runs (``length``, ``distance``; NaN where a task reports no ``x_position``), so that a
+    robust return that comes from standing still shows as such."""
     cells = cell_estimates(frames, settings) if cells is None else cells
     reference = reference_perturbation(frames)
     scales = frames.final.groupby(["env", "eval_perturbation"])["gravity_scale"].first()
+    behaviour = frames.final.groupby(
+        ["algorithm", "env", "train_perturbation", "eval_perturbation"]
+    )[["length_mean", "distance_mean"]].mean()
     rows = []
     for algorithm in frames.algorithms:
         for task in tasks(frames):
@@ -275,6 +289,9 @@ def robustness_estimates(
                         "high": iqm["iqm_high"],
                         "mean": float(values.mean()) if len(values) else math.nan,
                         "std": float(values.std()) if len(values) else math.nan,
+                        **_behaviour(
+                            behaviour, (algorithm, task.env, task.train_perturbation, pert)
+                        ),
                     }
                 )
     out = pd.DataFrame(rows)

@@ -189,13 +189,23 @@ def robustness_table(robustness: pd.DataFrame, reference: str) -> Table:
                 "IQM [95% CI]": interval(r.iqm, r.low, r.high) if r.runs else "no finished run",
                 "mean ± std over seeds": plus_minus(r.mean, r.std),
                 f"IQM change from {reference}": change,
+                "episode length": number(r.length, 0),
+                "forward distance": number(r.distance, 2),
             }
+        )
+    notes = []
+    if robustness["distance"].notna().any():
+        notes.append(
+            "episode length and forward distance: means over the runs' evaluation episodes; "
+            "the distance is the task's x_position at the episode's end minus its start, so a "
+            "return earned by standing still shows as a full-length episode near 0."
         )
     return Table(
         "robustness",
         "Robustness: final return under each evaluation perturbation",
         _csv_frame(robustness),
         pd.DataFrame(rows),
+        tuple(notes),
     )
 
 

@@ -6,12 +6,13 @@ runs of older configs of a cell, so a cell's result is the latest FINISHED run w
 the status of their latest attempt (FAILED, KILLED, RUNNING) or as ``missing``.
 
 What is read per FINISHED run: the final evaluation summaries (``final/<pert>/return_mean``,
-``return_std``, ``length_mean``) from the run's latest metrics; the per-episode final returns
-from its ``evaluation.csv`` artifact (or, if that cannot be read, nothing per episode and a
-problem noted); the training returns' history ``train/episode_return`` (one point per episode,
-in order, so a point's position is its episode number); and for GPPO the uncertainty and
-calibration histories. Artifacts of a sqlite store are read from the study folder next to the
-database, so a study folder copied elsewhere reports offline, with the same numbers.
+``return_std``, ``length_mean``, ``distance_mean``) from the run's latest metrics; the
+per-episode final returns from its ``evaluation.csv`` artifact (or, if that cannot be read,
+nothing per episode and a problem noted); the training returns' history
+``train/episode_return`` (one point per episode, in order, so a point's position is its episode
+number); and for GPPO the uncertainty and calibration histories. Artifacts of a sqlite store
+are read from the study folder next to the database, so a study folder copied elsewhere
+reports offline, with the same numbers.
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ StageSink = Callable[[str], None]
 #: Packages whose versions decide the report's statistics (the runs' own are in their tags).
 REPORT_PACKAGES = ("gppo-study", "rliable", "arch", "numpy", "scipy", "pandas", "matplotlib")
 #: The final evaluation's summary metrics of each perturbation: ``final/<pert>/<stat>``.
-_FINAL_STATS = ("return_mean", "return_std", "length_mean")
+_FINAL_STATS = ("return_mean", "return_std", "length_mean", "distance_mean")
 
 
 def resolve_store(spec: StudySpec, store: str | None) -> str:
