@@ -149,7 +149,7 @@ def test_ddpg_update_products_in_bf16_stay_close_to_float64() -> None:
     if not has_bf16_matrix_units():
         pytest.skip("this CPU has no bfloat16 matrix units: the bfloat16 path is never chosen")
     from gppo.models.backprop import mlp_backward, mlp_forward
-    from gppo.models.matmul_precision import float32_matmul_precision
+    from gppo.models.matmul_precision import products_in
     from gppo.models.mlp import QNet
 
     torch.manual_seed(0)
@@ -168,7 +168,7 @@ def test_ddpg_update_products_in_bf16_stay_close_to_float64() -> None:
         return err.square().mean(), [p.grad.clone() for p in net.parameters()]
 
     ref_loss, ref_grads = loss_and_grads(_as_float64(critic.net), x.double(), target.double())
-    with float32_matmul_precision("medium"):
+    with products_in("bfloat16"):
         loss16, grads16 = loss_and_grads(critic.net, x, target)
     loss32, grads32 = loss_and_grads(critic.net, x, target)
     assert not torch.equal(loss16, loss32), "medium precision did not change the products"

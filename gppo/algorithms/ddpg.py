@@ -15,7 +15,6 @@ import copy
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
@@ -32,7 +31,7 @@ from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_d
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
-from gppo.models.matmul_precision import MatmulArithmetic, float32_matmul_precision
+from gppo.models.matmul_precision import MatmulArithmetic, products_in
 from gppo.models.matmul_precision import resolve as resolve_arithmetic
 from gppo.models.mlp import Activation, DeterministicActor, QNet
 
@@ -178,8 +177,6 @@ def train(
     for module in modules.values():
         module.to(device)
     arithmetic = resolve_arithmetic(config.update_matmuls)
-    # "medium": float32 products from bfloat16-rounded inputs (oneDNN on matrix units).
-    precision: Literal["highest", "medium"] = "medium" if arithmetic == "bfloat16" else "highest"
     actor, critic = modules["actor"], modules["critic"]
     optimizers: dict[str, torch.optim.Optimizer] = {
         "actor": torch.optim.Adam(
@@ -230,7 +227,7 @@ def train(
             if run.env_steps >= config.update_after:
                 schedule.updates_due += n
             if schedule.updates_due >= config.update_every:
-                with float32_matmul_precision(precision):
+                with products_in(arithmetic):
                     for _ in range(schedule.updates_due):
                         indices = buffer.sample_indices(config.batch_size, rng)
                         batch = buffer.gather(indices, device)

@@ -39,7 +39,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gppo.errors import NumericalError
-from gppo.models.matmul_precision import ResolvedArithmetic, float32_matmul_precision
+from gppo.models.matmul_precision import ResolvedArithmetic, products_in
 
 log = logging.getLogger(__name__)
 
@@ -284,7 +284,8 @@ class KernelMarginals(torch.autograd.Function):
         c: Tensor,
         bf16_gradients: bool = False,
     ) -> tuple[Tensor, Tensor]:
-        ctx.precision = "medium" if bf16_gradients and x_aug.dtype == torch.float32 else "highest"
+        bf16 = bf16_gradients and x_aug.dtype == torch.float32
+        ctx.arithmetic = "bfloat16" if bf16 else "float32"
         k = torch.bmm(x_aug, z_aug).exp_()
         mean = torch.bmm(k, alpha).squeeze(-1)
         a_t = torch.bmm(k, l_inv_t)
@@ -303,7 +304,7 @@ class KernelMarginals(torch.autograd.Function):
         h = a_t.mul_(d_var.unsqueeze(-1))
         k_t = k.transpose(-1, -2)
         two_c = 2.0 * c
-        with float32_matmul_precision(ctx.precision):
+        with products_in(ctx.arithmetic):
             p = torch.bmm(k_t, h)  # (D, M, M)
             d_k = torch.bmm(h, two_c * l_inv_t.transpose(-1, -2))
         d_l_inv_t = p * two_c.transpose(-1, -2)

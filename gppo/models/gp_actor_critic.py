@@ -179,19 +179,20 @@ class GPActorCritic(nn.Module):
             self.raw_weights = nn.Parameter(torch.randn(q))
         self.raw_policy_noise = nn.Parameter(torch.zeros(act_dim))
         self.raw_value_noise = nn.Parameter(torch.zeros(1))
-        self._gradient_products: ResolvedArithmetic = "float32"
+
+    def _layers(self) -> list[SigmaPointLayer]:
+        return [m for m in self.modules() if isinstance(m, SigmaPointLayer)]
 
     @property
     def gradient_products(self) -> ResolvedArithmetic:
-        """The arithmetic of every layer's large backward products (all layers share it)."""
-        return self._gradient_products
+        """The arithmetic of every layer's large backward products (all layers share it:
+        :meth:`set_gradient_products` is the one way to change it)."""
+        return self._layers()[0].gradient_products
 
     def set_gradient_products(self, choice: ResolvedArithmetic) -> None:
         """Use ``choice`` in every layer's backward (``gppo.models.matmul_precision``)."""
-        self._gradient_products = choice
-        for module in self.modules():
-            if isinstance(module, SigmaPointLayer):
-                module.gradient_products = choice
+        for layer in self._layers():
+            layer.gradient_products = choice
 
     @property
     def policy_noise(self) -> Tensor:

@@ -60,10 +60,12 @@ def resolve(choice: MatmulArithmetic, bf16_units: bool | None = None) -> Resolve
 
 
 @contextmanager
-def float32_matmul_precision(precision: Literal["highest", "high", "medium"]) -> Iterator[None]:
-    """PyTorch's float32 matmul precision set to ``precision`` inside the block, then restored."""
+def products_in(arithmetic: ResolvedArithmetic) -> Iterator[None]:
+    """Float32 products inside the block computed in ``arithmetic``: ``"bfloat16"`` sets
+    PyTorch's float32 matmul precision to ``"medium"`` (bfloat16 inputs, float32 accumulation),
+    ``"float32"`` to ``"highest"``; the previous setting is restored after."""
     previous = torch.get_float32_matmul_precision()
-    torch.set_float32_matmul_precision(precision)
+    torch.set_float32_matmul_precision("medium" if arithmetic == "bfloat16" else "highest")
     try:
         yield
     finally:

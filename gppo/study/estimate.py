@@ -159,9 +159,8 @@ def time_limit(env_id: str) -> int | None:
 
 def episode_steps(episodes: int, speed: Throughput) -> tuple[float, float]:
     """Env steps that ``episodes`` episodes take: (floor from the calibration, time-limit cap)."""
-    cap = speed.time_limit if speed.time_limit is not None else speed.mean_episode_length
     floor = speed.mean_episode_length if math.isfinite(speed.mean_episode_length) else 1.0
-    high = cap if cap is not None and math.isfinite(cap) else floor
+    high = float(speed.time_limit) if speed.time_limit is not None else floor
     return episodes * min(floor, high), episodes * high
 
 
