@@ -35,13 +35,16 @@ STATE_KEY = "run_core"
 class EvaluationPlan:
     """How a run is evaluated: ``episodes`` at the end on each of ``perturbations`` (in this
     order) and, every ``every`` env steps (never when ``None``), ``periodic_episodes`` on each
-    during training; with the mean action (``deterministic``) or sampled ones."""
+    during training; with the mean action (``deterministic``) or sampled ones. At the end, also
+    ``grid_episodes`` on each point of an evaluation ``grid`` (none when empty)."""
 
     perturbations: tuple[Perturbation, ...]
     episodes: int
     deterministic: bool = True
     every: int | None = None
     periodic_episodes: int = 1
+    grid: tuple[Perturbation, ...] = ()
+    grid_episodes: int = 0
 
 
 @dataclass(frozen=True)
@@ -81,7 +84,8 @@ class RunPlan:
         """
         check_env_id(self.env.env_id)
         get_algorithm(self.algorithm).make_config(self.overrides)
-        for perturbation in {self.env.perturbation, *self.evaluation.perturbations}:
+        evaluation = self.evaluation
+        for perturbation in {self.env.perturbation, *evaluation.perturbations, *evaluation.grid}:
             make_env(self.env.env_id, perturbation).close()
 
 
@@ -102,13 +106,15 @@ class RunHooks:
 
 @dataclass(frozen=True)
 class RunOutput:
-    """A finished run: the resolved config, the training result, and the final evaluation (one
-    result per evaluation variant, in the plan's order)."""
+    """A finished run: the resolved config, the training result, the final evaluation (one
+    result per evaluation variant, in the plan's order) and the grid's (one per grid point, in
+    the plan's order; empty without a grid)."""
 
     plan: RunPlan
     config: Any
     result: TrainResult
     evaluations: list[EvalResult]
+    grid_evaluations: list[EvalResult] = field(default_factory=list)
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write the trained run's checkpoint (:func:`gppo.checkpoint.save_checkpoint`)."""
@@ -157,7 +163,7 @@ def execute(
             evaluates at the same steps as an uninterrupted one.
 
     Returns:
-        The resolved config, the training result and the final evaluation.
+        The resolved config, the training result, the final evaluation and the grid's.
     """
     hooks = hooks or RunHooks()
     resume_from = checkpointing.resume_from if checkpointing is not None else None
@@ -204,4 +210,6 @@ def execute(
         engine_checkpointing,
     )
     evaluations = _evaluate_all(plan, result.agent, plan.evaluation.episodes, eval_envs)
-    return RunOutput(plan, config, result, evaluations)
+    grid_envs = [plan.env.with_perturbation(p) for p in plan.evaluation.grid]
+    grid = _evaluate_all(plan, result.agent, plan.evaluation.grid_episodes, grid_envs)
+    return RunOutput(plan, config, result, evaluations, grid)

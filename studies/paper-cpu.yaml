@@ -9,9 +9,12 @@
 # episodes, which are millions of env steps each: a day or more per GPPO run on this CPU.
 #
 # Differences from the paper's protocol, all forced by the machine or the engine:
-#   - budgets: Walker2d-v5 1M env steps, Humanoid-v5 200k (GPPO trains Humanoid-v5 at a small
-#     fraction of its Walker2d-v5 speed: 348-d observations and 17 GPs per layer). The paper
-#     trained for 10k / 15k episodes; a Walker2d episode is up to 1,000 steps.
+#   - budgets: Walker2d-v5 600k env steps, Humanoid-v5 50k, the largest that fit about 100
+#     minutes on 2 workers by `gppo-study plan --estimate` on this machine (GPPO trains ~430
+#     env-steps/s on Walker2d-v5 and ~80 on Humanoid-v5 there: 348-d observations and 17 GPs
+#     per layer; 1M Walker2d-v5 steps alone would take ~2 hours for GPPO's three seeds). The
+#     paper trained for 10k / 15k episodes: up to 10M / 15M env steps (an episode is at most
+#     1,000 steps), so these runs see 6% and 0.3% of the paper's largest budgets.
 #   - PPO: 10 epochs of minibatches of 64, lr 3e-4 for both networks, GAE 0.95, clip 0.2, no KL
 #     stop, 64x64 tanh, as SB3's defaults, and updates of 2,048 transitions as SB3's, but
 #     collected as 8 envs x 256 steps (SB3: 1 env x 2,048; a study sets parallel envs per task,
@@ -22,6 +25,9 @@
 #     does not say whether VecNormalize was used), a state-independent log-std as SB3's.
 #   - DDPG (in studies/paper.yaml, not in the paper) is left out to fit the budget.
 #   - GPPO: the authors' Walker2d settings, float32 throughout (the engine's default).
+#   - Robustness: besides the paper's gravity variants, the Walker2d-v5 models are evaluated on
+#     a grid of gravity x mass x friction scales (36 points, 8 episodes each), with the worst
+#     case over the grid as robust-RL benchmarks report it; the paper has no such grid.
 
 name: paper-cpu
 
@@ -37,9 +43,9 @@ algorithms:
 
 environments:
   - id: Walker2d-v5
-    steps: 1000000
+    steps: 600000
   - id: Humanoid-v5
-    steps: 200000
+    steps: 50000
 
 perturbations:
   train: [nominal]
@@ -49,6 +55,15 @@ evaluation:
   episodes: 100
   every: null
   deterministic: true
+
+# Gravity from Robust-Gymnasium's 1x-2x range and below it; 8 episodes per point (one per
+# parallel env) keep the grid at most 288k env steps per model.
+evaluate_grid:
+  gravity: [0.5, 1.0, 1.5, 2.0]
+  mass: [0.5, 1.0, 2.0]
+  friction: [0.5, 1.0, 2.0]
+  episodes: 8
+  environments: [Walker2d-v5]
 
 executor:
   kind: local

@@ -27,6 +27,10 @@
 #   evaluation     `episodes` of the final evaluation per variant; `every` env steps between
 #                  periodic evaluations during training (null: final only) with `periodic_episodes`
 #                  each; `deterministic`: act with the mean action (true) or sample.
+#   evaluate_grid  optional: every model is also evaluated on each combination of `gravity`,
+#                  `mass` and `friction` scales (e.g. {gravity: [0.5, 1, 2], mass: [0.5, 1, 2]}),
+#                  `episodes` each (default 10), on `environments` (default: all); the report
+#                  gives the worst case over the grid and the mean (studies/paper-cpu.yaml).
 #   executor       kind: local, with `workers` processes (default: the CPU count), or kind: ray,
 #                  with `address` (auto, ray://host:10001) and optional per-run `resources`.
 #

@@ -70,15 +70,38 @@ def test_a_cell_costs_its_budget_and_every_evaluation(tmp_path: Path) -> None:
     speed = Throughput(2000.0, 5000.0, mean_episode_length=50.0, time_limit=1000)
     cell = estimate_cell(ppo, speed)
     assert cell.train_s == (10.0, 10.0)  # 20,000 steps at 2,000/s, whatever the episodes
-    # 1 final + 4 periodic (every 5,000 of 20,000) evaluations x 2 variants x 4 episodes of
-    # 50..1000 steps at 5,000 steps/s.
-    assert cell.eval_s == pytest.approx((5 * 2 * 4 * 50 / 5000, 5 * 2 * 4 * 1000 / 5000))
+    # 2 variants x (4 final episodes + 4 periodic evaluations (every 5,000 of 20,000) x 2
+    # periodic episodes) of 50..1000 steps at 5,000 steps/s.
+    episodes = 2 * (4 + 4 * 2)
+    assert cell.eval_s == pytest.approx((episodes * 50 / 5000, episodes * 1000 / 5000))
     ddpg = next(r for r in plan.runs if r.algorithm == "ddpg" and r.env_id == "Pendulum-v1")
     cell = estimate_cell(ddpg, Throughput(500.0, 5000.0, 200.0, 200))
     assert cell.train_s == (30 * 200 / 500, 30 * 200 / 500)
     # Seeds share a calibration; algorithms and envs do not.
     keys = {calibration_key(r) for r in plan.runs}
     assert len(keys) == 4
+
+
+def test_the_evaluation_grid_adds_its_episodes_to_the_cells_it_covers(tmp_path: Path) -> None:
+    grid = (
+        "evaluate_grid: {gravity: [0.5, 1], mass: [1, 2], episodes: 3,"
+        " environments: [InvertedPendulum-v5]}\n"
+    )
+    (tmp_path / "study.yaml").write_text(STUDY + grid)
+    plan = expand(load_study(tmp_path / "study.yaml"))
+    speed = Throughput(2000.0, 5000.0, mean_episode_length=50.0, time_limit=1000)
+    covered = next(r for r in plan.runs if r.env_id == "InvertedPendulum-v5")
+    assert covered.eval_grid == ("gravity=0.5", "gravity=0.5,mass=2", "nominal", "mass=2")
+    # 24 episodes as above, plus 4 points x 3 episodes.
+    episodes = 2 * (4 + 4 * 2) + 4 * 3
+    cell = estimate_cell(covered, speed)
+    assert cell.eval_s == pytest.approx((episodes * 50 / 5000, episodes * 1000 / 5000))
+    uncovered = next(r for r in plan.runs if r.env_id == "Pendulum-v1")
+    assert uncovered.eval_grid == ()
+    # 30 episodes of 200 steps: one periodic evaluation; no grid episodes.
+    pendulum = Throughput(500.0, 5000.0, mean_episode_length=200.0, time_limit=200)
+    episodes = 2 * (4 + 1 * 2)
+    assert estimate_cell(uncovered, pendulum).eval_s == pytest.approx((episodes * 200 / 5000,) * 2)
 
 
 def test_plan_estimate_calibrates_and_prints_cost_per_cell_and_in_total(tmp_path: Path) -> None:

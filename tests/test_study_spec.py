@@ -900,3 +900,90 @@ def test_paper_study() -> None:
     gppo = next(run for run in plan.runs if run.algorithm == "gppo")
     assert gppo.config == dataclasses.asdict(get_algorithm("gppo").make_config())
     assert "gppo/Walker2d-v5/nominal/seed=2" in {run.name for run in plan.runs}
+
+
+# ---------------------------------------------------------------------------------------------
+# The evaluation grid
+# ---------------------------------------------------------------------------------------------
+
+GRID = """\
+name: grid
+seeds: 1
+algorithms: [{name: ppo}]
+environments:
+  - id: InvertedPendulum-v5
+    steps: 1000
+  - id: Pendulum-v1
+    steps: 1000
+evaluate_grid:
+  gravity: [0.5, 1, 2.0]
+  mass: [0.5, 1]
+  episodes: 4
+  environments: [InvertedPendulum-v5]
+"""
+
+
+def test_the_grid_is_every_combination_of_its_scales(tmp_path: Path) -> None:
+    spec = load_study(write(tmp_path, GRID))
+    grid = spec.evaluate_grid
+    assert grid is not None
+    assert grid.axes == {"gravity": (0.5, 1.0, 2.0), "mass": (0.5, 1.0)}
+    assert grid.points() == [
+        ("gravity=0.5,mass=0.5", {"gravity": 0.5, "mass": 0.5}),
+        ("gravity=0.5", {"gravity": 0.5, "mass": 1.0}),
+        ("mass=0.5", {"gravity": 1.0, "mass": 0.5}),
+        ("nominal", {"gravity": 1.0, "mass": 1.0}),
+        ("gravity=2,mass=0.5", {"gravity": 2.0, "mass": 0.5}),
+        ("gravity=2", {"gravity": 2.0, "mass": 1.0}),
+    ]
+    runs = {run.env_id: run for run in expand(spec).runs}
+    assert runs["InvertedPendulum-v5"].eval_grid == tuple(text for text, _ in grid.points())
+    assert runs["InvertedPendulum-v5"].grid_episodes == 4
+    plan = runs["InvertedPendulum-v5"].run_plan()
+    assert [str(p) for p in plan.evaluation.grid] == list(runs["InvertedPendulum-v5"].eval_grid)
+    assert plan.evaluation.grid_episodes == 4
+    assert runs["Pendulum-v1"].eval_grid == ()
+    assert runs["Pendulum-v1"].run_plan().evaluation.grid == ()
+
+
+def test_the_grid_rehashes_only_the_runs_it_covers(tmp_path: Path) -> None:
+    without = hashes(tmp_path, GRID.split("evaluate_grid:")[0])
+    with_grid = hashes(tmp_path, GRID)
+    assert changed(without, with_grid) == {"ppo/InvertedPendulum-v5/nominal/seed=0"}
+    more_episodes = hashes(tmp_path, edit(GRID, "  episodes: 4", "  episodes: 5"))
+    assert changed(with_grid, more_episodes) == {"ppo/InvertedPendulum-v5/nominal/seed=0"}
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "needle", "part"),
+    [
+        pytest.param("[0.5, 1]", "[0.5, -1]", "evaluate_grid.mass.1", "mass:", "greater than 0",
+                     id="negative"),
+        pytest.param("[0.5, 1]", "[0.5, .inf]", "evaluate_grid.mass.1", "mass:", "finite",
+                     id="infinite"),
+        pytest.param("[0.5, 1]", "[0.5, '1']", "evaluate_grid.mass.1", "mass:", "valid number",
+                     id="text"),
+        pytest.param("[0.5, 1, 2.0]", "[0.5, 1, 1.0]", "evaluate_grid.gravity.2", "gravity:",
+                     "listed twice", id="twice"),
+        pytest.param("[0.5, 1, 2.0]", "[]", "evaluate_grid.gravity", "gravity:",
+                     "at least one scale", id="empty-axis"),
+        pytest.param("  gravity: [0.5, 1, 2.0]\n  mass: [0.5, 1]\n", "", "evaluate_grid",
+                     "evaluate_grid:", "at least one parameter", id="no-axis"),
+        pytest.param("  mass:", "  mas:", "evaluate_grid.mas", "mas:", "did you mean 'mass'",
+                     id="unknown-key"),
+        pytest.param("  episodes: 4", "  episodes: 0", "evaluate_grid.episodes", "episodes:",
+                     "greater than 0", id="episodes"),
+        pytest.param("[InvertedPendulum-v5]", "[Hopper-v5]", "evaluate_grid.environments.0",
+                     "[Hopper-v5]", "not one of the study's environments", id="other-env"),
+        # Pendulum-v1 takes a gravity scale but no mass: refused at the mass scale, at load.
+        pytest.param("  environments: [InvertedPendulum-v5]\n", "", "evaluate_grid.mass.0",
+                     "mass:", "not a MuJoCo env", id="mass-on-pendulum"),
+    ],
+)  # fmt: skip
+def test_a_bad_grid_is_one_line_naming_its_field(
+    tmp_path: Path, old: str, new: str, field: str, needle: str, part: str
+) -> None:
+    text = edit(GRID, old, new)
+    path, err = load_error(tmp_path, text)
+    assert str(err).startswith(f"{path}:{line_of(text, needle)}: {field}: "), str(err)
+    assert part in str(err)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -299,3 +300,34 @@ def gravity_scale(env_id: str, text: str) -> float:
         return math.nan
     default = GRAVITY_KWARG_ENVS.get(env_id, ("", MUJOCO_GRAVITY))[1]
     return -gz / default
+
+
+#: The dynamics parameters an evaluation grid can scale, in the order a grid point names them.
+SCALE_AXES = ("gravity", "mass", "friction")
+_SCALE_ITEMS: dict[str, Any] = {
+    "gravity": lambda s: Gravity(scale=s),
+    "mass": MassScale,
+    "friction": FrictionScale,
+}
+
+
+def scaled(scales: Mapping[str, float]) -> Perturbation:
+    """The perturbation that scales each named parameter of :data:`SCALE_AXES` by its value.
+
+    A scale of exactly 1 is no change and is left out, so the grid point ``{gravity: 1, mass:
+    1}`` is ``nominal`` and ``{gravity: 0.5, mass: 1, friction: 2}`` is
+    ``gravity=0.5,friction=2``: a point has one name whichever axes the grid has.
+
+    Raises:
+        UsageError: an unknown parameter, or a scale that is not finite and positive.
+    """
+    items: list[Item] = []
+    for axis, value in scales.items():
+        if axis not in _SCALE_ITEMS:
+            raise UsageError(
+                f"unknown dynamics parameter {axis!r} (known: {', '.join(SCALE_AXES)})"
+            )
+        scale = _positive_scale(repr(float(value)), f"{axis}={value}")
+        if scale != 1.0:
+            items.append(_SCALE_ITEMS[axis](scale))
+    return Perturbation(tuple(items))

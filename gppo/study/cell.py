@@ -75,6 +75,26 @@ def _evaluation_csv(results: Sequence[EvalResult]) -> str:
     return out.getvalue()
 
 
+def _log_summaries(
+    buffer: MetricBuffer,
+    prefix: str,
+    names: Sequence[str],
+    results: Sequence[EvalResult],
+    steps: int,
+) -> None:
+    """``<prefix>/<variant>/<stat>`` for each evaluation variant: the mean and std of its
+    returns, its mean episode length and (tasks with an ``x_position``) forward distance."""
+    for text, res in zip(names, results, strict=True):
+        for stat, value in (
+            ("return_mean", res.mean),
+            ("return_std", res.std),
+            ("length_mean", float(res.lengths.mean())),
+        ):
+            buffer.add(metric_key(prefix, text, stat), value, steps)
+        if math.isfinite(res.distance_mean):  # tasks without x_position have none
+            buffer.add(metric_key(prefix, text, "distance_mean"), res.distance_mean, steps)
+
+
 def _resumable_run(store: Store, run: RunSpec, states: StatePolicy | None) -> str | None:
     """The MLflow run to continue for ``run``: the one its saved state belongs to, if that run
     is still this cell's and unfinished. A state of a deleted or finished run is dropped."""
@@ -173,20 +193,16 @@ def execute_run(
         checkpointing = _checkpointing(run, run_id, context.states, buffer, state)
         output = execute(run.run_plan(), RunHooks(progress, periodic), checkpointing)
         results, steps = output.evaluations, output.result.env_steps
-        for text, res in zip(run.eval_perturbations, results, strict=True):
-            for stat, value in (
-                ("return_mean", res.mean),
-                ("return_std", res.std),
-                ("length_mean", float(res.lengths.mean())),
-            ):
-                buffer.add(metric_key("final", text, stat), value, steps)
-            if math.isfinite(res.distance_mean):  # tasks without x_position have none
-                buffer.add(metric_key("final", text, "distance_mean"), res.distance_mean, steps)
+        _log_summaries(buffer, "final", run.eval_perturbations, results, steps)
+        _log_summaries(buffer, "grid", run.eval_grid, output.grid_evaluations, steps)
         buffer.add("train/env_steps", steps, steps)
         buffer.add("train/total_episodes", output.result.episodes, steps)
         buffer.close()
         store.set_tags(run_id, numerics_tags(output.result.numerics))
         store.log_text(run_id, _evaluation_csv(results), "evaluation.csv")
+        if output.grid_evaluations:
+            grid_csv = _evaluation_csv(output.grid_evaluations)
+            store.log_text(run_id, grid_csv, "grid_evaluation.csv")
         with tempfile.TemporaryDirectory() as tmp:
             store.log_artifact(run_id, output.save_checkpoint(Path(tmp) / "checkpoint.pt"))
         if context.states is not None:

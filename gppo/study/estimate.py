@@ -8,9 +8,9 @@ one torch thread, as a worker runs it. From it:
   becomes a range of env steps: at least ``episodes x`` the mean episode length seen during the
   calibration (an early policy falls fast, so this is a floor), at most ``episodes x`` the task's
   time limit (every episode runs to the end). Both ends are printed;
-- its **evaluation time** is the evaluation episodes (final, and periodic ones if
-  ``evaluation.every`` is set) x evaluation variants x the same episode-length range, over the
-  measured evaluation env-steps/s;
+- its **evaluation time** is the evaluation episodes (final and, if ``evaluation.every`` is
+  set, periodic ones, on each evaluation variant; plus the evaluation grid's on each point) x
+  the same episode-length range, over the measured evaluation env-steps/s;
 - the **wall time** schedules the cells in plan order, each on the first free worker, as the
   executors do, on the executor's workers (the local
   executor's ``workers``, or ``--workers``); a Ray cluster's size is unknown here, so without
@@ -170,13 +170,21 @@ def estimate_cell(run: RunSpec, speed: Throughput) -> CellEstimate:
     else:
         steps = episode_steps(run.budget_amount, speed)
     train_s = (steps[0] / speed.train_steps_per_s, steps[1] / speed.train_steps_per_s)
-    evaluations = 1
-    if run.evaluation.every:
-        evaluations += int(steps[1] // run.evaluation.every)
-    per_eval = episode_steps(run.evaluation.episodes, speed)
-    variants = len(run.eval_perturbations)
-    eval_s = tuple(evaluations * variants * s / speed.eval_steps_per_s for s in per_eval)
+    episodes = eval_episodes(run, steps[1])
+    eval_s = tuple(s / speed.eval_steps_per_s for s in episode_steps(episodes, speed))
     return CellEstimate(run, train_s, (eval_s[0], eval_s[1]))
+
+
+def eval_episodes(run: RunSpec, train_steps: float) -> int:
+    """Every evaluation episode the cell runs in ``train_steps`` env steps of training: the
+    final evaluation's and (with ``evaluation.every``) the periodic ones' on each variant, and
+    the grid's on each point."""
+    evaluation = run.evaluation
+    periodic = 0
+    if evaluation.every:
+        periodic = int(train_steps // evaluation.every) * evaluation.periodic_episodes
+    variants = len(run.eval_perturbations)
+    return variants * (evaluation.episodes + periodic) + len(run.eval_grid) * run.grid_episodes
 
 
 def estimate(

@@ -59,6 +59,9 @@ class RunSpec:
         seed: the one seed of the run.
         budget_amount: training budget, in ``budget_unit`` (see :attr:`budget`).
         budget_unit: ``steps`` (summed over the parallel envs) or ``episodes``.
+        eval_grid: the evaluation grid's points (canonical perturbation strings, in the grid's
+            order) when the study has a grid that covers this env; else empty.
+        grid_episodes: evaluation episodes at each grid point.
     """
 
     algorithm: str
@@ -71,6 +74,8 @@ class RunSpec:
     seed: int
     budget_amount: int
     budget_unit: Literal["steps", "episodes"]
+    eval_grid: tuple[str, ...] = ()
+    grid_episodes: int = 0
 
     @property
     def budget(self) -> Budget:
@@ -83,7 +88,16 @@ class RunSpec:
         return f"{self.algorithm}/{self.env_id}/{self.perturbation}/seed={self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
-        """Everything that determines the run's result, as JSON-able data (what is hashed)."""
+        """Everything that determines the run's result, as JSON-able data (what is hashed).
+
+        A run without an evaluation grid has no ``grid`` entry at all, so studies without one
+        keep the hashes (and the finished runs) they had before grids existed."""
+        evaluation: dict[str, Any] = {
+            **self.evaluation.model_dump(mode="json"),
+            "perturbations": list(self.eval_perturbations),
+        }
+        if self.eval_grid:
+            evaluation["grid"] = {"points": list(self.eval_grid), "episodes": self.grid_episodes}
         return {
             "hash_version": HASH_VERSION,
             "algorithm": self.algorithm,
@@ -93,10 +107,7 @@ class RunSpec:
                 "num_envs": self.num_envs,
                 "perturbation": self.perturbation,
             },
-            "evaluation": {
-                **self.evaluation.model_dump(mode="json"),
-                "perturbations": list(self.eval_perturbations),
-            },
+            "evaluation": evaluation,
             "seed": self.seed,
             "budget": {"amount": self.budget_amount, "unit": self.budget_unit},
         }
@@ -127,6 +138,8 @@ class RunSpec:
                 evaluation.deterministic,
                 evaluation.every,
                 evaluation.periodic_episodes,
+                tuple(parse_perturbation(text) for text in self.eval_grid),
+                self.grid_episodes,
             ),
             self.config,
         )
@@ -185,6 +198,8 @@ def expand(spec: StudySpec) -> Plan:
             config = dataclasses.asdict(algorithm.config(env.id))
             cells.append((algorithm.name, config, env.id, env.num_envs or default_num_envs))
     budgets = {env.id: env.budget for env in spec.environments}  # validated by Budget itself
+    grid = spec.evaluate_grid
+    points = tuple(text for text, _ in grid.points()) if grid is not None else ()
     runs = tuple(
         RunSpec(
             algorithm=name,
@@ -197,6 +212,8 @@ def expand(spec: StudySpec) -> Plan:
             seed=seed,
             budget_amount=budgets[env_id].amount,
             budget_unit=budgets[env_id].unit,
+            eval_grid=points if grid is not None and grid.covers(env_id) else (),
+            grid_episodes=grid.episodes if grid is not None and grid.covers(env_id) else 0,
         )
         for seed in spec.seeds
         for name, config, env_id, num_envs in cells

@@ -22,6 +22,7 @@ the YAML as data only: a safe loader that refuses every explicit tag (``!!python
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 from collections.abc import Mapping
@@ -46,7 +47,7 @@ from pydantic_core import ErrorDetails
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.registry import AlgorithmEntry, get_algorithm
 from gppo.envs.make import check_env_id, make_env
-from gppo.envs.perturbations import apply_perturbation, parse_perturbation
+from gppo.envs.perturbations import SCALE_AXES, apply_perturbation, parse_perturbation, scaled
 from gppo.errors import UsageError
 from gppo.study.sections import (
     Count,
@@ -235,6 +236,77 @@ class EvaluationSpec(Section):
     """Act with the policy's mean action (``true``) or sample from the policy."""
 
 
+#: A scale of a dynamics parameter: a finite positive number (``0.5``, ``2``).
+Scale = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+
+
+class GridSpec(Section):
+    """An evaluation grid over dynamics parameters: every trained model of the grid's
+    environments is also evaluated at every combination of the listed scales (robust-RL
+    benchmarks' protocol: the report gives the worst case over the grid and its mean).
+
+    ``{gravity: [0.5, 1, 2], mass: [0.5, 1, 2]}`` is 9 points; a scale of 1 leaves that
+    parameter nominal. Each point gets ``episodes`` episodes, usually far fewer than the final
+    evaluation's (36 points x 100 Walker2d-v5 episodes would be millions of env steps).
+    """
+
+    gravity: tuple[Scale, ...] | None = None
+    """Scales of the default gravity vector."""
+    mass: tuple[Scale, ...] | None = None
+    """Scales of every body's mass and inertia (MuJoCo tasks only)."""
+    friction: tuple[Scale, ...] | None = None
+    """Scales of every geom's friction coefficients (MuJoCo tasks only)."""
+    episodes: Count = 10
+    """Evaluation episodes at each grid point."""
+    environments: tuple[StrictStr, ...] | None = None
+    """The study's environments evaluated on the grid; default: all of them."""
+
+    @field_validator("gravity", "mass", "friction")
+    @classmethod
+    def _values(cls, values: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if values is None:
+            return None
+        if not values:
+            raise FieldError("list at least one scale (1 for the nominal value)")
+        check_distinct([float(v) for v in values], lambda i: (i,))
+        return tuple(float(v) for v in values)
+
+    @field_validator("environments")
+    @classmethod
+    def _distinct_envs(cls, envs: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        if envs is not None:
+            if not envs:
+                raise FieldError("list at least one environment, or leave the key out for all")
+            check_distinct(list(envs), lambda i: (i,))
+        return envs
+
+    @model_validator(mode="after")
+    def _some_axis(self) -> Self:
+        if not self.axes:
+            raise FieldError(f"give at least one parameter to vary: {', '.join(SCALE_AXES)}")
+        return self
+
+    @property
+    def axes(self) -> dict[str, tuple[float, ...]]:
+        """The parameters varied and their scales, in the order gravity, mass, friction."""
+        return {a: v for a in SCALE_AXES if (v := getattr(self, a)) is not None}
+
+    def points(self) -> list[tuple[str, dict[str, float]]]:
+        """Every grid point (the product of the axes, first axis outermost): its perturbation's
+        canonical string (``gravity=0.5,friction=2``; ``nominal`` where all scales are 1)
+        and its scale per axis."""
+        axes = self.axes
+        combos = itertools.product(*axes.values())
+        return [
+            (str(scaled(scales)), scales)
+            for scales in (dict(zip(axes, combo, strict=True)) for combo in combos)
+        ]
+
+    def covers(self, env_id: str) -> bool:
+        """Whether ``env_id``'s models are evaluated on the grid."""
+        return self.environments is None or env_id in self.environments
+
+
 class CheckpointSpec(Section):
     """How often each run saves its resumable training state (``<output>/states/``), so that a
     killed or preempted study continues its unfinished runs where they were, bit for bit."""
@@ -301,6 +373,9 @@ class StudySpec(Section):
     """Training variants (a grid axis) and evaluation variants; default: nominal only."""
     evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
     """Final and periodic evaluation settings."""
+    evaluate_grid: GridSpec | None = None
+    """An evaluation grid over gravity, mass and friction scales (:class:`GridSpec`): the
+    worst case and mean over it are the report's robustness measures; ``null``: none."""
     checkpoint: CheckpointSpec = Field(default_factory=CheckpointSpec)
     """When runs save their resumable state (not part of a run's config hash: how often a run
     is saved does not change what it computes)."""
@@ -400,6 +475,8 @@ class StudySpec(Section):
                     for j, text in enumerate(getattr(self.perturbations, g))
                 ],
             )
+        if self.evaluate_grid is not None:
+            self._check_grid(self.evaluate_grid, env_ids)
         if self.tuning is not None:
             tuning = self.tuning
             try:
@@ -413,6 +490,28 @@ class StudySpec(Section):
                 + [(("tuning", "evaluate", j), text) for j, text in enumerate(tuning.evaluate)],
             )
         return self
+
+    @staticmethod
+    def _check_grid(grid: GridSpec, env_ids: list[str]) -> None:
+        """Every grid environment is one of the study's, and takes every scale of the grid
+        (a combination of scales each env takes alone is one it takes)."""
+        for k, env_id in enumerate(grid.environments or ()):
+            if env_id not in env_ids:
+                raise FieldError(
+                    f"{env_id!r} is not one of the study's environments ({', '.join(env_ids)})",
+                    ("evaluate_grid", "environments", k),
+                )
+        for i, env_id in enumerate(env_ids):
+            if grid.covers(env_id):
+                _check_env_takes(
+                    env_id,
+                    ("environments", i, "id"),
+                    [
+                        (("evaluate_grid", axis, j), str(scaled({axis: value})))
+                        for axis, values in grid.axes.items()
+                        for j, value in enumerate(values)
+                    ],
+                )
 
     def tuning_base(self) -> dict[str, Any]:
         """The overrides tuning trials start from: the study's own for the tuned algorithm and
