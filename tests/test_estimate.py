@@ -5,12 +5,16 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from gppo.algorithms import Progress
+from gppo.run_core import RunHooks, execute
 from gppo.study.estimate import (
     Throughput,
+    calibrate,
     calibration_key,
     episode_steps,
     estimate_cell,
@@ -126,3 +130,39 @@ def test_plan_estimate_calibrates_and_prints_cost_per_cell_and_in_total(tmp_path
     pendulum_row = next(line for line in done.stdout.splitlines() if "ppo/Pendulum-v1" in line)
     assert "-" in pendulum_row.split("│")[3]
     assert not (tmp_path / "runs").exists()  # nothing of the study was started or written
+
+
+#: How far a measured run's training may be from its estimate: the calibration is a 4,096-step
+#: run of the same setup, so what differs is start-up and noise in the CPU time itself (measured
+#: here: 1.12x). 1.5x either way still fails an estimate that counts the budget twice (tried).
+TRAIN_FACTOR = 1.5
+#: The same for training and evaluation together, against the estimate's range (the episode
+#: lengths of a trained policy lie between the calibration's and the time limit).
+TOTAL_FACTOR = 2.0
+
+
+def test_the_estimate_is_within_a_stated_factor_of_a_measured_run(tmp_path: Path) -> None:
+    """Calibrate a cell, then run it for real through the run core and compare CPU times
+    (this thread's, as the calibration measures them: load on the machine does not enter)."""
+    study = STUDY.replace("    steps: 20000", "    steps: 16384").replace(
+        "evaluation: {episodes: 4, every: 5000, periodic_episodes: 2, deterministic: true}",
+        "evaluation: {episodes: 8, every: 8192, periodic_episodes: 2, deterministic: true}",
+    )
+    (tmp_path / "study.yaml").write_text(study)
+    plan = expand(load_study(tmp_path / "study.yaml"))
+    cell = next(r for r in plan.runs if r.algorithm == "ppo" and r.env_id.startswith("Inverted"))
+    estimated = estimate_cell(cell, calibrate(cell))
+    last_report = [0.0]
+
+    def progress(_: Progress, /) -> None:
+        last_report[0] = time.thread_time()
+
+    started = time.thread_time()
+    output = execute(cell.run_plan(), RunHooks(progress=progress))
+    total = time.thread_time() - started
+    training = last_report[0] - started
+    assert output.result.env_steps == 16384
+    low, high = estimated.train_s
+    assert low / TRAIN_FACTOR <= training <= high * TRAIN_FACTOR, (training, estimated)
+    low, high = estimated.total_s
+    assert low / TOTAL_FACTOR <= total <= high * TOTAL_FACTOR, (total, estimated)

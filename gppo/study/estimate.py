@@ -27,7 +27,7 @@ import heapq
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 from rich.table import Table
@@ -35,15 +35,12 @@ from rich.text import Text
 
 from gppo.algorithms import Budget, train
 from gppo.algorithms.progress import Progress
-from gppo.envs.make import EnvSpec
 from gppo.evaluation import evaluate
 from gppo.study.plan import Plan, RunSpec, canonical_json
 
 #: Env steps of a calibration run, at least (GPPO's and PPO's default rollouts are 2,288 and
 #: 2,048 steps: two iterations fit, so an update is always measured).
 CALIBRATION_STEPS = 4_096
-#: Evaluation episodes timed per calibration.
-CALIBRATION_EPISODES = 2
 
 
 @dataclass(frozen=True)
@@ -127,25 +124,29 @@ def calibration_key(run: RunSpec) -> str:
 def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
     """Train ``run``'s algorithm and config briefly on its env and time it (one torch thread).
 
-    The rate is taken between the first progress report past half the calibration and the
-    end: start-up, the first update's warm-up and DDPG's update-free first ``update_after``
-    steps stay out of it.
+    Times are this thread's CPU time (the run's whole work: one torch thread, envs stepped in
+    the same thread), so the estimate is what a cell costs a worker with a core of its own,
+    whatever else the machine is doing while it calibrates. The training rate is taken between
+    the first progress report past half the calibration and the end: start-up, the first
+    update's warm-up and DDPG's update-free first ``update_after`` steps stay out of it. The
+    evaluation rate is timed on as many parallel envs as the final evaluation uses (an
+    agent acts on them in one batch), one episode each.
     """
     env = run.env_spec()
     marks: list[tuple[int, float]] = []
 
     def mark(progress: Progress) -> None:
-        marks.append((progress.env_steps, time.perf_counter()))
+        marks.append((progress.env_steps, time.thread_time()))
 
-    t0 = time.perf_counter()
+    t0 = time.thread_time()
     _, result = train(run.algorithm, env, run.seed, Budget(steps), run.config, mark, threads=1)
-    t_end = time.perf_counter()
+    t_end = time.thread_time()
     start = next(((n, t) for n, t in marks if n >= steps // 2 and n < result.env_steps), (0, t0))
     train_rate = (result.env_steps - start[0]) / (t_end - start[1])
-    one = EnvSpec(run.env_id, env.perturbation, num_envs=1)
-    t0 = time.perf_counter()
-    ev = evaluate(result.agent, one, CALIBRATION_EPISODES, True, seed=run.seed)
-    eval_rate = float(sum(ev.lengths)) / (time.perf_counter() - t0)
+    parallel = min(run.num_envs, run.evaluation.episodes)
+    t0 = time.thread_time()
+    ev = evaluate(result.agent, replace(env, num_envs=parallel), parallel, True, seed=run.seed)
+    eval_rate = float(sum(ev.lengths)) / (time.thread_time() - t0)
     lengths = result.episode_lengths
     mean_len = float(sum(lengths) / len(lengths)) if lengths else math.nan
     return Throughput(train_rate, eval_rate, mean_len, time_limit(run.env_id))
