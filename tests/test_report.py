@@ -59,6 +59,10 @@ def test_the_report_holds_every_table_and_figure(report: Path) -> None:
     for heading in ("Final performance", "Robustness", "Beside the paper", "Provenance"):
         assert f"## {heading}" in text
     assert "200 resamples" in text
+    # What the paper comparison says, in words, under its section.
+    paper_section = text.split("## Beside the paper")[1].split("\n## ")[0]
+    assert "- Walker2d-v5: the paper has GPPO ahead of PPO (final IQM 2525 [" in paper_section
+    assert "- Humanoid-v5: the paper has GPPO behind PPO" in paper_section
     html = (report / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 6
     assert "figures/" not in html.replace("data:image", "")  # nothing linked, all inside

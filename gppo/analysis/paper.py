@@ -164,3 +164,76 @@ def comparison_table(
             f"{settings.reps:,}.",
         ),
     )
+
+
+def order(a: tuple[float, float, float], b: tuple[float, float, float]) -> str:
+    """How estimate ``a`` stands to ``b``, each ``(point, low, high)``: ``ahead`` or
+    ``behind`` when their intervals are apart, ``overlap`` when they share a value, ``none``
+    when either is missing (NaN)."""
+    if any(np.isnan(x) for x in (*a, *b)):
+        return "none"
+    if a[1] > b[2]:
+        return "ahead"
+    if a[2] < b[1]:
+        return "behind"
+    return "overlap"
+
+
+_VERDICT = {
+    ("ahead", "ahead"): "the paper's order holds",
+    ("ahead", "behind"): "the paper's order is reversed",
+    ("behind", "behind"): "the paper's order holds",
+    ("behind", "ahead"): "the paper's order is reversed",
+}
+
+
+def _phrase(name: str, other: str, relation: str) -> str:
+    if relation == "overlap":
+        return f"the {name} and {other} intervals overlap"
+    return f"{name} ahead of {other}" if relation == "ahead" else f"{name} behind {other}"
+
+
+def findings(data: pd.DataFrame, first: str = "gppo", second: str = "ppo") -> list[str]:
+    """What the comparison says, one sentence per environment that the reference reports for
+    both algorithms: the reference's order of ``first`` and ``second`` by final IQM, and ours
+    by the final evaluation's IQM and by the end-of-training IQM, each with whether the
+    intervals are apart and whether the published order holds, is reversed or is not resolved.
+
+    Args:
+        data: :func:`comparison_table`'s data, one row per published (env, algorithm).
+        first, second: the algorithms compared (GPPO against its PPO baseline).
+    """
+
+    def triple(row: pd.Series, prefix: str) -> tuple[float, float, float]:
+        return float(row[prefix]), float(row[f"{prefix}_low"]), float(row[f"{prefix}_high"])
+
+    def shown(t: tuple[float, float, float]) -> str:
+        return interval(*t, 0, 0)
+
+    out = []
+    name_a, name_b = first.upper(), second.upper()
+    for env in dict.fromkeys(data["env"]):
+        rows = data[data["env"] == env].set_index("algorithm")
+        if first not in rows.index or second not in rows.index:
+            continue
+        a, b = rows.loc[first], rows.loc[second]
+        theirs = order(triple(a, "paper_iqm"), triple(b, "paper_iqm"))
+        parts = [
+            f"{env}: the paper has {_phrase(name_a, name_b, theirs)} (final IQM "
+            f"{shown(triple(a, 'paper_iqm'))} vs {shown(triple(b, 'paper_iqm'))})"
+        ]
+        for label, prefix in (
+            ("final evaluation", "our_eval_iqm"),
+            ("end of training", "our_tail_iqm"),
+        ):
+            ours = order(triple(a, prefix), triple(b, prefix))
+            if ours == "none":
+                parts.append(f"ours, {label}: no runs of both")
+                continue
+            verdict = _VERDICT.get((theirs, ours), "the paper's order is not resolved")
+            parts.append(
+                f"ours, {label}: {_phrase(name_a, name_b, ours)} ({shown(triple(a, prefix))} "
+                f"vs {shown(triple(b, prefix))}), {verdict}"
+            )
+        out.append("; ".join(parts) + ".")
+    return out

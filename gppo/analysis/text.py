@@ -14,7 +14,7 @@ from typing import Any
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
-from gppo.analysis.paper import Reference
+from gppo.analysis.paper import Reference, findings
 from gppo.analysis.scores import KNOWN_RETURN_RANGE, reference_perturbation, tasks
 from gppo.analysis.settings import Settings
 from gppo.analysis.summary import Estimates
@@ -220,8 +220,9 @@ def curves(settings: Settings, drawn: Mapping[str, FigureFile], gppo: bool) -> S
 def comparison(
     reference: Reference, frames: StudyFrames, made: Mapping[str, Table], settings: Settings
 ) -> Section:
-    """The published values beside ours, and what differs."""
+    """The published values beside ours, what differs, and what the numbers say."""
     episodes = int(frames.cells["eval_episodes"].iloc[0])
+    said = tuple(findings(made["paper"].data)) if "paper" in made else ()
     return Section(
         "Beside the paper",
         (
@@ -241,8 +242,17 @@ def comparison(
             "shared by all envs), actions sampled with the likelihood noise that their "
             "log-probabilities include, each layer's KL counted once, and time-limit truncation "
             "bootstrapped rather than treated as termination.",
+            *(
+                (
+                    "What the numbers say, environment by environment (an estimate is ahead of "
+                    "another only where their intervals do not overlap):",
+                )
+                if said
+                else ()
+            ),
         ),
         _tabs(made, "paper"),
+        items=said,
     )
 
 
