@@ -36,9 +36,10 @@ def install_project(session: nox.Session, *groups: str) -> None:
 
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
-    """The test suite (CPU, minutes). Extra arguments go to pytest."""
+    """The test suite (CPU, minutes), on one pytest-xdist worker per core, each test module
+    kept on one worker (tests/conftest.py). Extra arguments go to pytest."""
     install_project(session, "test")
-    session.run("pytest", *session.posargs)
+    session.run("pytest", "-n", "auto", "--dist", "loadgroup", *session.posargs)
 
 
 @nox.session(python=PYTHON)

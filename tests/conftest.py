@@ -68,11 +68,23 @@ def pytest_configure(config: pytest.Config) -> None:
         raise pytest.UsageError(_TIMEOUT_MISSING.format(python=sys.executable))
 
 
+#: Test modules that each start a Ray cluster: never run at the same time as each other when
+#: the suite runs on several pytest-xdist workers (ports and Ray's shared temp folder).
+_CLUSTER_MODULES = ("test_study_services", "test_ray_node_failure")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Give every test a timeout (pytest-timeout, from the ``test`` dependency group)."""
+    """Give every test a timeout (pytest-timeout, from the ``test`` dependency group), and an
+    ``xdist_group``: its module's name, so that ``pytest -n N --dist loadgroup`` (nox's
+    ``tests`` session) keeps each module on one worker, its module-scoped fixtures (a real
+    study, a server) built once; the modules that start a cluster share one group."""
     for item in items:
         if item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(_TEST_TIMEOUT_S))
+        if item.get_closest_marker("xdist_group") is None:
+            module = item.module.__name__.rpartition(".")[2] if item.module else item.nodeid
+            group = "cluster" if module in _CLUSTER_MODULES else module
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")
