@@ -8,11 +8,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 
@@ -28,43 +27,6 @@ GPPO_DIVERGES = [
 ]
 #: Deadlines for conditions another process must meet; well under the 60 s per-test limit.
 WAIT_S = 40.0
-
-
-def wait_for(condition: Callable[[], bool], what: str, proc: subprocess.Popen[bytes]) -> None:
-    """Poll ``condition`` until it holds; fail naming ``what`` if ``proc`` ends first or the
-    deadline passes."""
-    deadline = time.monotonic() + WAIT_S
-    while not condition():
-        if proc.poll() is not None:
-            raise AssertionError(f"the process ended ({proc.returncode}) before {what}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} did not happen within {WAIT_S:.0f} s")
-        time.sleep(0.05)
-
-
-def _default_sigint() -> None:
-    # A process started in the background by a shell inherits SIGINT ignored; a user's Ctrl-C
-    # reaches a foreground command, so restore the default.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def start(argv: list[str], folder: Path) -> subprocess.Popen[bytes]:
-    """``python -m gppo.cli argv`` in its own session, output to ``folder/{stdout,stderr}``."""
-    with (folder / "stdout").open("wb") as out, (folder / "stderr").open("wb") as err:
-        return subprocess.Popen(
-            [sys.executable, "-m", "gppo.cli", *argv],
-            stdout=out,
-            stderr=err,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            start_new_session=True,
-            preexec_fn=_default_sigint,
-        )
-
-
-def stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(10)
 
 
 def test_a_diverging_training_exits_1_with_one_line(
@@ -87,18 +49,20 @@ def test_ctrl_c_during_training_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "run"
     argv = ["train", "--algo", "ppo", "--env", "Pendulum-v1", "--steps", "10000000"]
     argv += ["--num-envs", "2", "--set", "rollout_steps=64", "--out", str(out)]
-    proc = start(argv, tmp_path)
+    proc = start_cli(argv, tmp_path / "stderr", stdout=tmp_path / "stdout")
     try:
         # The header line comes before training; a progress line means training is under way.
-        wait_for(
+        wait_until(
             lambda: len((tmp_path / "stdout").read_text().splitlines()) >= 2,
             "a progress line on stdout",
             proc,
+            WAIT_S,
+            tmp_path / "stderr",
         )
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends
         code = proc.wait(timeout=WAIT_S)
     finally:
-        stop(proc)
+        kill_group(proc)
     err = (tmp_path / "stderr").read_text()
     assert code == 130, err
     assert err.strip().splitlines() == ["gppo-study: interrupted"], err
@@ -158,13 +122,15 @@ def test_a_second_run_of_a_running_study_refuses_with_exit_2(tmp_path: Path) -> 
     study = tmp_path / "study.yaml"
     study.write_text(STUDY.format(out=tmp_path / "out", steps=10_000_000))
     lock = tmp_path / "out" / ".runner.lock"
-    proc = start(["run", str(study)], tmp_path)
+    proc = start_cli(["run", str(study)], tmp_path / "stderr", stdout=tmp_path / "stdout")
     try:
         # The runner writes its pid into the lock file once it holds the lock.
-        wait_for(
+        wait_until(
             lambda: lock.exists() and lock.read_text().strip() == str(proc.pid),
             "the first runner taking the study's lock",
             proc,
+            WAIT_S,
+            tmp_path / "stderr",
         )
         # In a subprocess with a deadline: a second runner that did not refuse would train.
         try:
@@ -185,4 +151,4 @@ def test_a_second_run_of_a_running_study_refuses_with_exit_2(tmp_path: Path) -> 
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=WAIT_S) == 130
     finally:
-        stop(proc)
+        kill_group(proc)

@@ -26,7 +26,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from pathlib import Path
 import pytest
 from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
+from processes import wait_until
 from test_study_services import (
     RAY_HEAD_PORTS,
     RAY_NODE_PORTS,
@@ -149,19 +149,6 @@ def _marker(states: Path) -> dict[str, object] | None:
     return None
 
 
-def _wait(what: str, condition: object, deadline_s: float, runner: subprocess.Popen[bytes]) -> None:
-    """Poll ``condition()`` until it holds; fail with ``what`` if the runner ends first or the
-    deadline passes."""
-    assert callable(condition)
-    end = time.monotonic() + deadline_s
-    while not condition():
-        if runner.poll() is not None:
-            raise AssertionError(f"the runner ended ({runner.returncode}) before {what}")
-        if time.monotonic() > end:
-            raise AssertionError(f"no {what} within {deadline_s:.0f} s")
-        time.sleep(0.05)
-
-
 @pytest.mark.timeout(3 * STARTUP_S + FIRST_STATE_S + FINISH_S + 60)
 def test_a_cell_whose_node_dies_is_retried_and_resumes_from_its_state(
     cluster: Cluster, tmp_path: Path
@@ -191,7 +178,9 @@ def test_a_cell_whose_node_dies_is_retried_and_resumes_from_its_state(
             start_new_session=True,
         )
     try:
-        _wait("first saved state", lambda: _marker(states) is not None, FIRST_STATE_S, runner)
+        wait_until(
+            lambda: _marker(states) is not None, "a first saved state", runner, FIRST_STATE_S, log
+        )
         kill_node(first_node)
         marker = _marker(states)
         assert marker is not None

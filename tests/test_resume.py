@@ -14,12 +14,12 @@ import random
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
+from processes import default_sigint, wait_until
 
 from gppo.algorithms import Budget, Checkpointing, Progress, train
 from gppo.checkpoint import load_training_state, save_training_state
@@ -47,16 +47,14 @@ def _history(path: Path) -> list[dict[str, Any]]:
 
 
 def _wait_for(what: str, condition: Any, proc: subprocess.Popen[bytes]) -> None:
-    """Poll ``condition()`` until true; fail with ``what`` if the process ends or time runs out."""
-    end = time.monotonic() + DEADLINE
-    while not condition():
-        if proc.poll() is not None:
-            raise AssertionError(f"the run ended ({proc.returncode}) before {what}")
-        if time.monotonic() > end:
-            proc.kill()
-            proc.communicate()
-            raise AssertionError(f"no {what} within {DEADLINE:.0f} s")
-        time.sleep(0.02)
+    """:func:`processes.wait_until` with this file's deadline; a run that never got there is
+    killed (its pipes would otherwise keep it alive after the test)."""
+    try:
+        wait_until(condition, what, proc, DEADLINE, poll_s=0.02)
+    except AssertionError:
+        proc.kill()
+        proc.communicate()
+        raise
 
 
 @pytest.mark.timeout(240)
@@ -200,12 +198,6 @@ def test_async_vector_envs_cannot_be_checkpointed() -> None:
         )
 
 
-def _default_sigint() -> None:
-    # A process started in the background (nohup, CI) inherits SIGINT ignored, and Python then
-    # never raises KeyboardInterrupt; Ctrl-C reaches a foreground process: restore it.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 HAMMER = """
 import sys, torch
 from gppo.checkpoint import save_training_state
@@ -230,7 +222,7 @@ def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
             [sys.executable, "-c", HAMMER, str(path)],
             stdout=subprocess.PIPE,
             text=True,
-            preexec_fn=_default_sigint,
+            preexec_fn=default_sigint,
         )
         assert proc.stdout is not None
         try:

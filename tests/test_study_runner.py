@@ -6,14 +6,13 @@ import contextlib
 import os
 import signal
 import sqlite3
-import subprocess
-import sys
 import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 
@@ -140,24 +139,6 @@ def test_a_bad_study_file_writes_nothing(
     assert not (tmp_path / "out").exists()
 
 
-def _default_sigint() -> None:
-    # A process started in the background by a shell inherits SIGINT ignored; Python then never
-    # raises KeyboardInterrupt. A user's Ctrl-C reaches a foreground runner, so restore it.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def _start_runner(study: Path) -> subprocess.Popen[bytes]:
-    # The runner's stderr goes to a file beside the study so a failure can say why it ended.
-    with (study.parent / "runner.stderr").open("wb") as log:  # the child keeps its own copy
-        return subprocess.Popen(
-            [sys.executable, "-m", "gppo.cli", "run", str(study)],
-            stdout=subprocess.DEVNULL,
-            stderr=log,
-            start_new_session=True,
-            preexec_fn=_default_sigint,
-        )
-
-
 def _running_cells(db: Path) -> int:
     """Cells in status RUNNING, read straight from the sqlite file.
 
@@ -178,18 +159,6 @@ def _running_cells(db: Path) -> int:
 #: Seconds to wait for a condition the runner must meet (a cell running, its processes gone),
 #: well under the interrupted-study test's own limit.
 WAIT_S = 60
-
-
-def _wait_for_running_cell(tmp_path: Path, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            err = (tmp_path / "runner.stderr").read_text(errors="replace")[-3000:]
-            raise AssertionError(f"the runner ended ({proc.returncode}) too early:\n{err}")
-        if _running_cells(tmp_path / "out" / "mlflow.db"):
-            return
-        time.sleep(0.1)
-    raise AssertionError(f"no cell started running within {WAIT_S} s")
 
 
 def _session_members(sid: int) -> list[int]:
@@ -223,9 +192,11 @@ def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str
     The signal is sent as soon as the store shows a cell RUNNING; a cell lasts seconds (4000
     steps), so it lands mid-cell, with the third cell still queued behind the two workers."""
     study = write_study(tmp_path, f"  - {{name: ppo, overrides: {PPO}}}", steps=4000, seeds=3)
-    proc = _start_runner(study)
+    log = tmp_path / "runner.log"  # stdout and stderr: a failed wait shows why the runner ended
+    proc = start_cli(["run", str(study)], log)
     try:
-        _wait_for_running_cell(tmp_path, proc)
+        db = tmp_path / "out" / "mlflow.db"
+        wait_until(lambda: _running_cells(db) > 0, "a cell running", proc, WAIT_S, log, 0.1)
         if how == "SIGKILL":
             os.kill(proc.pid, signal.SIGKILL)  # the runner only: its workers die with it
         else:
@@ -233,8 +204,7 @@ def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str
         code = proc.wait(timeout=WAIT_S)
         _wait_until_the_runners_processes_are_gone(proc.pid)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        kill_group(proc)
     if how == "SIGINT":
         assert code == 130
         statuses = {r.info.status for r in cell_runs(tmp_path)}

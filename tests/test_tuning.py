@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +13,7 @@ import optuna
 import pytest
 import scipy.stats
 from mlflow.tracking import MlflowClient
+from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 from gppo.study.spec import load_study
@@ -291,11 +289,6 @@ def test_an_include_for_another_algorithm_is_refused(
     assert "not 'ppo'" in err
 
 
-def _default_sigint() -> None:
-    # A background child inherits SIGINT ignored; a user's Ctrl-C reaches a foreground one.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 #: Seconds the interrupted tuner has to finish two trials and start a third (seconds on a quiet
 #: machine), and the limit of the test, which then tunes two more trials: generous on purpose,
 #: since a slow machine is not a wrong implementation.
@@ -316,34 +309,18 @@ def test_tuning_resumes_after_an_interruption_without_repeating_finished_trials(
     rerun follows: the wait always suffices, however slow the machine."""
     study = write(tmp_path, steps=2048, trials=50)
     log = tmp_path / "tune.out"
-    with log.open("wb") as sink:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "gppo.cli", "tune", str(study)],
-            stdout=sink,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"},
-            start_new_session=True,
-            preexec_fn=_default_sigint,
-        )
+    proc = start_cli(["tune", str(study)], log)
+
+    def third_under_way() -> bool:  # two trials done and a third started: kill it mid-trial
+        text = log.read_text()
+        return text.count("COMPLETE") >= 2 and "trial 2 started" in text
+
     try:
-        deadline = time.monotonic() + RESUME_WAIT_S
-        while time.monotonic() < deadline:
-            text = log.read_text()
-            # Two trials done and a third under way: kill it mid-trial.
-            if text.count("COMPLETE") >= 2 and "trial 2 started" in text:
-                break
-            assert proc.poll() is None, text
-            time.sleep(0.1)
-        else:
-            raise AssertionError(
-                f"no two trials done and a third started within {RESUME_WAIT_S} s:\n"
-                + log.read_text()
-            )
+        wait_until(third_under_way, "two trials done and a third started", proc, RESUME_WAIT_S, log)
         os.killpg(proc.pid, getattr(signal, how))
         code = proc.wait(timeout=60)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        kill_group(proc)
     before = trials_of(study)
     finished = {t.number: t.params for t in before if t.state.name == "COMPLETE"}
     assert len(finished) >= 2

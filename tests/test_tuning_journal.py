@@ -7,14 +7,12 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import optuna
 import pytest
 from mlflow.tracking import MlflowClient
+from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 from gppo.study.spec import load_study
@@ -120,11 +118,6 @@ def test_four_workers_on_a_journal_keep_the_trial_count_and_lose_no_trial(
     assert not list((out / "optuna.journal.heartbeats").glob("*"))  # finished: beats gone
 
 
-def _default_sigint() -> None:
-    # A background child inherits SIGINT ignored; restored as for a foreground command.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 #: Seconds the tuner has to finish 2 trials and start 4 more with 4 workers (spawned on a
 #: 2-core machine, each importing torch), and the test's limit, which then tunes two more:
 #: generous on purpose.
@@ -139,34 +132,19 @@ def test_four_workers_on_a_journal_resume_after_kill_9(tmp_path: Path) -> None:
     runs exactly the trials still missing, each with one MLflow run."""
     study = write(tmp_path, steps=1024, trials=50)
     log = tmp_path / "tune.out"
-    with log.open("wb") as sink:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "gppo.cli", "tune", str(study), "--workers", str(WORKERS)],
-            stdout=sink,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "200"},
-            start_new_session=True,
-            preexec_fn=_default_sigint,
-        )
+    proc = start_cli(["tune", str(study), "--workers", str(WORKERS)], log)
+
+    def all_workers_in_a_trial() -> bool:  # two trials done and all four workers in one
+        text = log.read_text()
+        return text.count("COMPLETE") >= 2 and text.count("started") >= 2 + WORKERS
+
     try:
-        deadline = time.monotonic() + RESUME_WAIT_S
-        while time.monotonic() < deadline:
-            text = log.read_text()
-            # Two trials done and all four workers in one: kill them mid-trial.
-            if text.count("COMPLETE") >= 2 and text.count("started") >= 2 + WORKERS:
-                break
-            assert proc.poll() is None, text
-            time.sleep(0.1)
-        else:
-            raise AssertionError(
-                f"no 2 trials done and {WORKERS} more started within {RESUME_WAIT_S} s:\n"
-                + log.read_text()
-            )
+        what = f"2 trials done and {WORKERS} more started"
+        wait_until(all_workers_in_a_trial, what, proc, RESUME_WAIT_S, log)
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        kill_group(proc)
     before = trials_of(study)
     finished = {t.number: t.params for t in before if t.state.name == "COMPLETE"}
     running = {t.number for t in before if t.state.name == "RUNNING"}
