@@ -9,6 +9,7 @@ metadata (no creation date), so the same estimates give the same bytes.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,8 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
+from gppo.analysis.grid import axis_means, axis_pairs, heatmap
+from gppo.analysis.scores import Task
 
 #: Raster resolution of the PNGs.
 DPI = 110
@@ -223,4 +226,85 @@ def gppo_uncertainty(curves: pd.DataFrame) -> Figure | None:
     _legend(fig, axes)
     for level in (0.5, 0.9):
         axes[2].axhline(level, color="grey", linestyle=":", linewidth=1)
+    return fig
+
+
+def grid_figure_name(task_label: str) -> str:
+    """The file stem of a task's grid figure: ``grid_Walker2d-v5``,
+    ``grid_Walker2d-v5_trained_gravity_0.5``."""
+    return "grid_" + re.sub(r"[^A-Za-z0-9.\-]+", "_", task_label).strip("_")
+
+
+def _scale(value: float) -> str:
+    return f"{value:g}"
+
+
+def grid_heatmaps(
+    grid: pd.DataFrame,
+    task: Task,
+    task_label: str,
+    algorithms: Sequence[str],
+    axes: Sequence[str],
+    colours: dict[str, Any],
+) -> Figure | None:
+    """One task's robustness grid: a heatmap per algorithm (rows) and pair of axes (columns)
+    of the mean return over runs and over the third axis (:func:`gppo.analysis.grid.heatmap`),
+    annotated, on one colour scale; for a grid of one axis, the mean return against its scale,
+    a line per algorithm. None when no algorithm has grid results on the task."""
+    present = [a for a in algorithms if not axis_means(grid, a, task, axes[:1]).empty]
+    if not present or not axes:
+        return None
+    pairs = axis_pairs(axes)
+    if not pairs:
+        (axis,) = axes
+        fig, (ax,) = _grid(1, width=5.0, height=3.5)
+        for algorithm in present:
+            means = axis_means(grid, algorithm, task, (axis,))
+            ax.plot(
+                means.index.to_numpy(float),
+                means.to_numpy(float),
+                marker="o",
+                color=colours[algorithm],
+                label=algorithm,
+            )
+        ax.axvline(1.0, color="grey", linestyle=":", linewidth=1)
+        ax.set_title(task_label, fontsize="medium")
+        ax.set_xlabel(f"{axis} scale (1 = nominal)")
+        ax.set_ylabel("mean return over runs")
+        ax.legend(fontsize="small")
+        return fig
+    maps = {(a, pair): heatmap(grid, a, task, *pair) for a in present for pair in pairs}
+    values = np.concatenate([m.to_numpy(float).reshape(-1) for m in maps.values()])
+    finite = values[np.isfinite(values)]
+    vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
+    fig = Figure(figsize=(0.8 + 3.2 * len(pairs), 0.6 + 2.6 * len(present)), layout="constrained")
+    panels = fig.subplots(len(present), len(pairs), squeeze=False)
+    for i, algorithm in enumerate(present):
+        for j, (x, y) in enumerate(pairs):
+            ax = panels[i, j]
+            data = maps[(algorithm, (x, y))].iloc[::-1]  # the largest y scale on top
+            data.index = [_scale(v) for v in data.index]
+            data.columns = [_scale(v) for v in data.columns]
+            sns.heatmap(
+                data,
+                ax=ax,
+                vmin=vmin,
+                vmax=vmax,
+                cmap="viridis",
+                annot=True,
+                fmt=".0f",
+                annot_kws={"fontsize": "small"},
+                cbar=False,
+            )
+            ax.tick_params(axis="y", rotation=0)
+            ax.set_xlabel(f"{x} scale")
+            ax.set_ylabel(f"{algorithm}\n{y} scale" if j == 0 else f"{y} scale")
+            if i == 0:
+                rest = [a for a in axes if a not in (x, y)]
+                ax.set_title(
+                    f"{x} x {y}" + (f" (mean over {rest[0]})" if rest else ""),
+                    fontsize="medium",
+                )
+    fig.colorbar(panels[0, 0].collections[0], ax=panels.reshape(-1).tolist(), label="mean return")
+    fig.suptitle(task_label, fontsize="medium")
     return fig

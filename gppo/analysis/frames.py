@@ -46,6 +46,24 @@ FINAL_COLUMNS = (
 #: Columns of :attr:`StudyFrames.episodes`, one row per final evaluation episode.
 EPISODE_COLUMNS = (*CELL_KEYS, "eval_perturbation", "episode", "return", "length")
 
+#: The axes a robustness grid can span, in the order a grid point names them.
+GRID_AXES = ("gravity", "mass", "friction")
+
+#: Columns of :attr:`StudyFrames.grid`, one row per FINISHED cell and point of the study's
+#: robustness grid (``evaluate_grid``).
+GRID_COLUMNS = (
+    *CELL_KEYS,
+    "run_id",
+    "grid_point",  # the point's canonical perturbation string: gravity=0.5,friction=2; nominal
+    "gravity",  # the point's scale on each axis; 1.0 on an axis the grid does not span
+    "mass",
+    "friction",
+    "return_mean",  # the point's mean return (MLflow grid/<point>/return_mean)
+    "return_std",  # its std over episodes (ddof 0)
+    "length_mean",  # its mean episode length
+    "distance_mean",  # its mean forward distance (NaN without x_position)
+)
+
 #: Columns of :attr:`StudyFrames.curves`, one row per point of a metric's training history.
 CURVE_COLUMNS = (
     *CELL_KEYS,
@@ -83,6 +101,10 @@ class StudyFrames:
         algorithms, envs, train_perturbations, eval_perturbations: the study's own order.
         provenance: what produced the numbers (config hash, commits, versions, run ids, store).
         problems: one line per thing that could not be read (a missing metric or artifact).
+        grid: the robustness grid's evaluation of FINISHED cells (:data:`GRID_COLUMNS`); no
+            rows when the study has no grid.
+        grid_axes: the axes the grid spans, in :data:`GRID_AXES` order; ``()`` without a grid.
+        grid_episodes: evaluation episodes per grid point; 0 where not known.
     """
 
     study: str
@@ -96,6 +118,9 @@ class StudyFrames:
     eval_perturbations: tuple[str, ...]
     provenance: Mapping[str, Any] = field(default_factory=dict)
     problems: tuple[str, ...] = ()
+    grid: pd.DataFrame = field(default_factory=lambda: empty_frame(GRID_COLUMNS))
+    grid_axes: tuple[str, ...] = ()
+    grid_episodes: int = 0
 
     def __post_init__(self) -> None:
         for name, columns in (
@@ -103,10 +128,19 @@ class StudyFrames:
             ("final", FINAL_COLUMNS),
             ("episodes", EPISODE_COLUMNS),
             ("curves", CURVE_COLUMNS),
+            ("grid", GRID_COLUMNS),
         ):
             missing = [c for c in columns if c not in getattr(self, name).columns]
             if missing:
                 raise ValueError(f"StudyFrames.{name} lacks the columns {missing}")
+        ordered = tuple(a for a in GRID_AXES if a in self.grid_axes)
+        if ordered != self.grid_axes:
+            raise ValueError(
+                f"StudyFrames.grid_axes {self.grid_axes}: each of {GRID_AXES} at most once, "
+                "in that order"
+            )
+        if not self.grid.empty and not self.grid_axes:
+            raise ValueError("StudyFrames.grid has rows but grid_axes names no axis")
 
     @property
     def finished(self) -> pd.DataFrame:

@@ -3,10 +3,12 @@
 :func:`write_report` takes the tidy frames (:mod:`gppo.analysis.frames`) and writes::
 
     <out>/report.md, report.html      the text, tables and figures (HTML: self-contained)
-    <out>/tables/<name>.md|.tex|.csv  final, aggregate, evaluation, robustness, improvement,
-                                      paper (when compared), runs
+    <out>/tables/<name>.md|.tex|.csv  final, aggregate, evaluation, robustness, grid (when the
+                                      study has a robustness grid), improvement, paper (when
+                                      compared), runs
     <out>/figures/<name>.png|.pdf     learning_curves, aggregate, profiles, improvement,
-                                      robustness, gppo_uncertainty (those with data)
+                                      robustness, gppo_uncertainty (those with data), and a
+                                      grid_<task> per task of the robustness grid
     <out>/provenance.json             config hash, commits, versions, MLflow run ids
 
 Everything is computed into a temporary folder beside ``out`` and renamed into place, so a
@@ -28,7 +30,8 @@ from pathlib import Path
 from gppo.analysis import figures, paper, summary, tables
 from gppo.analysis.document import html_document, markdown
 from gppo.analysis.frames import StudyFrames
-from gppo.analysis.scores import reference_perturbation
+from gppo.analysis.grid import grid_tasks
+from gppo.analysis.scores import label, reference_perturbation
 from gppo.analysis.settings import Settings
 from gppo.analysis.text import sections
 from gppo.errors import UsageError
@@ -174,7 +177,31 @@ def _figures(
         say(f"figure {name}")
         figures.save(fig, folder, name)
         out[name] = figures.FigureFile(name, title, _CAPTIONS[name])
+    for task in grid_tasks(frames):
+        shown = label(frames, task)
+        fig = figures.grid_heatmaps(
+            frames.grid, task, shown, frames.algorithms, frames.grid_axes, colours
+        )
+        if fig is None:
+            continue
+        name = figures.grid_figure_name(shown)
+        say(f"figure {name}")
+        figures.save(fig, folder, name)
+        out[name] = figures.FigureFile(
+            name, f"Robustness grid: {shown}", _grid_caption(frames.grid_axes)
+        )
     return out
+
+
+def _grid_caption(axes: tuple[str, ...]) -> str:
+    if len(axes) == 1:
+        return f"Mean return over runs at each {axes[0]} scale of the grid (1 = nominal)."
+    third = " and over the third axis" if len(axes) == 3 else ""
+    return (
+        "Mean return over runs" + third + " at each pair of scales, per algorithm (rows) and "
+        "pair of axes (columns), on one colour scale; the worst case of a run is the lowest "
+        "point of its own grid, in the table."
+    )
 
 
 _CAPTIONS = {
@@ -198,6 +225,11 @@ def _write(frames: StudyFrames, folder: Path, options: ReportOptions, say: Stage
         "aggregate": tables.aggregate_table(est.aggregate, est.matrix),
         "evaluation": tables.evaluation_table(est.evaluation, ref_pert),
         "robustness": tables.robustness_table(est.robustness, ref_pert),
+        **(
+            {"grid": tables.grid_table(est.grid, frames.grid_episodes)}
+            if not est.grid.empty
+            else {}
+        ),
         "improvement": tables.improvement_table(est.improvement),
         "runs": tables.runs_table(frames.cells),
     }

@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -21,6 +21,7 @@ import pandas as pd
 from gppo.analysis import stats
 from gppo.analysis.curves import curve_estimates
 from gppo.analysis.frames import StudyFrames
+from gppo.analysis.grid import grid_estimates
 from gppo.analysis.scores import (
     KNOWN_RETURN_RANGE,
     Matrix,
@@ -351,7 +352,8 @@ def evaluation_summary(frames: StudyFrames) -> pd.DataFrame:
 
 @dataclass(frozen=True)
 class Estimates:
-    """Every estimate of a report (each a frame documented by the function that makes it)."""
+    """Every estimate of a report (each a frame documented by the function that makes it;
+    ``grid``: :func:`~gppo.analysis.grid.grid_estimates`, no rows without a grid)."""
 
     final: pd.DataFrame
     aggregate: pd.DataFrame
@@ -361,6 +363,7 @@ class Estimates:
     robustness: pd.DataFrame
     evaluation: pd.DataFrame
     curves: pd.DataFrame
+    grid: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def estimate_all(
@@ -379,6 +382,10 @@ def estimate_all(
     reps = min(settings.curve_reps, settings.reps)
     on_stage(f"learning and uncertainty curves ({reps:,} resamples)")
     curves = curve_estimates(frames, settings)
+    grid = pd.DataFrame()
+    if not frames.grid.empty:
+        on_stage(f"robustness grid: worst case and grid mean, {settings.reps:,} resamples")
+        grid = grid_estimates(frames, settings)
     return Estimates(
-        final, aggregate, matrix, profiles, improvement, robustness, evaluation, curves
+        final, aggregate, matrix, profiles, improvement, robustness, evaluation, curves, grid
     )

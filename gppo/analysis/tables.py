@@ -209,6 +209,56 @@ def robustness_table(robustness: pd.DataFrame, reference: str) -> Table:
     )
 
 
+def grid_table(grid: pd.DataFrame, episodes: int) -> Table:
+    """The robustness grid per algorithm x task: the worst case over the grid and the grid
+    mean, aggregated over runs (:func:`gppo.analysis.grid.grid_estimates`).
+
+    Args:
+        grid: the grid estimates.
+        episodes: evaluation episodes per grid point (a column when positive).
+    """
+    has_distance = bool(grid["worst_distance"].notna().any())
+    rows = []
+    for r in grid.itertuples():
+        row = {"algorithm": r.algorithm, "task": r.label, "points": str(r.points)}
+        if episodes > 0:
+            row["episodes per point"] = str(episodes)
+        row |= {
+            "runs": str(r.runs),
+            "worst case IQM [95% CI]": interval(r.worst_iqm, r.worst_iqm_low, r.worst_iqm_high)
+            if r.runs
+            else "no finished run",
+            "worst case mean [95% CI]": interval(r.worst_mean, r.worst_mean_low, r.worst_mean_high),
+            "grid mean IQM [95% CI]": interval(
+                r.grid_mean_iqm, r.grid_mean_iqm_low, r.grid_mean_iqm_high
+            ),
+            "worst point": f"{r.worst_point} ({r.worst_point_runs}/{r.runs} runs)"
+            if r.runs
+            else EMPTY,
+            "episode length at worst": number(r.worst_length, 0),
+        }
+        if has_distance:
+            row["forward distance at worst"] = number(r.worst_distance, 2)
+        rows.append(row)
+    notes = [
+        "worst case: per run, the minimum over the grid's points of its mean return there "
+        "(RRLS's protocol), then the IQM and mean over runs; grid mean: per run, the mean over "
+        "the points, then the IQM over runs. worst point: where most runs have their worst "
+        "case. Episode length"
+        + (" and forward distance" if has_distance else "")
+        + " at worst: means over runs, each at its own worst point."
+    ]
+    if (grid["partial_runs"] > 0).any():
+        notes.append("Some runs lack grid points (see the list of runs not used).")
+    return Table(
+        "grid",
+        "Robustness grid: worst case and mean over the grid",
+        _csv_frame(grid),
+        pd.DataFrame(rows),
+        tuple(notes),
+    )
+
+
 def improvement_table(improvement: pd.DataFrame) -> Table:
     """P(X > Y) for each pair of algorithms, per task and over all tasks."""
     rows = [

@@ -14,8 +14,9 @@ from typing import Any
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
+from gppo.analysis.grid import grid_tasks
 from gppo.analysis.paper import Reference
-from gppo.analysis.scores import KNOWN_RETURN_RANGE, reference_perturbation, tasks
+from gppo.analysis.scores import KNOWN_RETURN_RANGE, label, reference_perturbation, tasks
 from gppo.analysis.settings import Settings
 from gppo.analysis.summary import Estimates
 from gppo.analysis.tables import Table
@@ -175,6 +176,52 @@ def robustness(
     )
 
 
+def robustness_grid(
+    frames: StudyFrames,
+    est: Estimates,
+    made: Mapping[str, Table],
+    drawn: Mapping[str, FigureFile],
+    settings: Settings,
+) -> Section:
+    """The robustness grid: the worst case over the grid, its table and heatmaps."""
+    axes = frames.grid_axes
+    scales = "; ".join(
+        f"{axis} " + ", ".join(f"x{v:g}" for v in sorted(set(frames.grid[axis].astype(float))))
+        for axis in axes
+    )
+    points = frames.grid["grid_point"].nunique()
+    labels = [label(frames, t) for t in grid_tasks(frames)]
+    episodes = (
+        f", {plural(frames.grid_episodes, 'episode')} per point" if frames.grid_episodes > 0 else ""
+    )
+    evaluation = frames.provenance.get("evaluation", {})
+    mode = "deterministic actions" if evaluation.get("deterministic", True) else "sampled actions"
+    heatmaps = (
+        "The figures show, per task, the mean return over runs"
+        + (" and over the third axis" if len(axes) == 3 else "")
+        + " at each pair of scales, one row per algorithm, on one colour scale per figure."
+        if len(axes) > 1
+        else f"The figures show, per task, the mean return over runs at each {axes[0]} scale."
+    )
+    return Section(
+        "Robustness grid",
+        (
+            f"Every trained model of {', '.join(labels)} is also evaluated on each point of a "
+            f"grid of dynamics scales ({scales}: {plural(points, 'point')}{episodes}, "
+            f"{mode}). As in RRLS (the Robust Reinforcement Learning Suite), a run's worst case "
+            "is the minimum over the grid's points of its mean return at that point; the table "
+            "then aggregates the runs' worst cases over seeds, their IQM and mean with "
+            f"{_ci(settings)}. Beside them: the IQM over seeds of each run's mean return over "
+            "the grid, the point where most runs have their worst case, and the mean episode "
+            "length"
+            + (" and forward distance" if est.grid["worst_distance"].notna().any() else "")
+            + f" at each run's worst point. {heatmaps}",
+        ),
+        _tabs(made, "grid"),
+        tuple(drawn[n] for n in drawn if n.startswith("grid_")),
+    )
+
+
 def improvement(made: Mapping[str, Table], drawn: Mapping[str, FigureFile]) -> Section:
     """Probability of improvement."""
     return Section(
@@ -312,6 +359,7 @@ def sections(
         final_performance(frames, made, drawn, settings, est),
         evaluation(frames, made),
         robustness(frames, made, drawn),
+        *((robustness_grid(frames, est, made, drawn, settings),) if not frames.grid.empty else ()),
         improvement(made, drawn),
         curves(settings, drawn, "gppo_uncertainty" in drawn),
     ]
