@@ -1,9 +1,11 @@
 """The robustness grid's report side on hand-built frames: each run's worst case over the grid,
-its aggregate over runs, the heatmaps' data, the grid table, figures and section."""
+its aggregate over runs, the heatmaps' data, the grid table, figures and section; and the
+sentence naming the policies that barely move."""
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -12,7 +14,7 @@ import pandas as pd
 import pytest
 from test_analysis_summary import SETTINGS, frames
 
-from gppo.analysis import figures, grid, stats, summary, tables
+from gppo.analysis import behaviour, figures, grid, stats, summary, tables, text
 from gppo.analysis.frames import GRID_AXES, GRID_COLUMNS, StudyFrames
 from gppo.analysis.report import ReportOptions, write_report
 from gppo.analysis.scores import Task
@@ -358,3 +360,47 @@ def test_the_frames_refuse_a_bad_grid() -> None:
         with_grid(data, rows, ("mass", "gravity"))
     with pytest.raises(ValueError, match="names no axis"):
         with_grid(data, rows, ())
+
+
+# ---------------------------------------------------------------------------------------------
+# Policies that barely move
+# ---------------------------------------------------------------------------------------------
+
+
+def test_the_policies_that_barely_move_by_hand() -> None:
+    """Hopper-v5 seed s walks s + 1 m on nominal dynamics and half that under gravity=0.5
+    (tests/test_analysis_summary.py's frames); Pendulum-v1 reports no distance."""
+    data = frames(
+        {("a", "Hopper-v5"): [1.0, 2.0], ("b", "Hopper-v5"): [3.0], ("a", "Pendulum-v1"): [1.0]},
+        evaluate=("nominal", "gravity=0.5"),
+    )
+    still = behaviour.barely_moving(data)
+    # a: nominal (1 + 2) / 2 = 1.5 m moves, gravity=0.5 0.75 m does not; b: 1 m and 0.5 m.
+    assert list(zip(still["algorithm"], still["eval_perturbation"], strict=True)) == [
+        ("a", "gravity=0.5"),
+        ("b", "gravity=0.5"),
+    ]
+    np.testing.assert_allclose(still["distance"], [0.75, 0.5])
+    assert set(still["label"]) == {"Hopper-v5"}  # Pendulum-v1's NaN distance is skipped
+    assert list(still["runs"]) == [2, 1]
+    assert len(behaviour.barely_moving(data, threshold=1.01)) == 3  # b's nominal 1 m too
+    robust = summary.robustness_estimates(data, SETTINGS).set_index(
+        ["algorithm", "label", "eval_perturbation"]
+    )
+    for r in still.itertuples():  # the numbers the robustness table shows
+        assert robust.loc[(r.algorithm, r.label, r.eval_perturbation), "distance"] == pytest.approx(
+            r.distance
+        )
+    sentence = text.standing_still(data)
+    assert sentence.startswith("These policies barely move (mean forward distance under 1 m): ")
+    assert "a on Hopper-v5 (gravity=0.5: 0.75 m), b on Hopper-v5 (gravity=0.5: 0.50 m)" in sentence
+
+
+def test_the_text_says_when_every_policy_moves_or_no_task_measures_distance() -> None:
+    moving = frames({("a", "Hopper-v5"): [1.0, 2.0, 3.0]})  # 1, 2, 3 m
+    assert behaviour.barely_moving(moving).empty
+    assert text.standing_still(moving).startswith("Every policy moves: no mean forward distance")
+    pendulum = frames({("a", "Pendulum-v1"): [1.0, 2.0]})
+    assert not behaviour.measures_distance(pendulum)
+    assert text.standing_still(pendulum) == ""
+    assert math.isnan(pendulum.final["distance_mean"].iloc[0])

@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import PurePosixPath
 from typing import Any
 
+from gppo.analysis.behaviour import STILL_DISTANCE, barely_moving, measures_distance
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
@@ -163,16 +164,45 @@ def robustness(
         if "robustness" in drawn
         else "With fewer than two gravity settings evaluated there is no robustness curve."
     )
+    paragraphs = [
+        "Every trained model is evaluated on each evaluation perturbation "
+        f"({', '.join(frames.eval_perturbations)}). Per perturbation: the IQM of the runs' "
+        "final mean returns with its CI, their mean ± std over seeds, and the change of the "
+        f"IQM from `{ref}` (point estimates, absolute and relative). {figure}"
+    ]
+    still = standing_still(frames)
+    if still:
+        paragraphs.append(still)
     return Section(
         "Robustness",
-        (
-            "Every trained model is evaluated on each evaluation perturbation "
-            f"({', '.join(frames.eval_perturbations)}). Per perturbation: the IQM of the runs' "
-            "final mean returns with its CI, their mean ± std over seeds, and the change of the "
-            f"IQM from `{ref}` (point estimates, absolute and relative). {figure}",
-        ),
+        tuple(paragraphs),
         _tabs(made, "robustness"),
         _figs(drawn, "robustness"),
+    )
+
+
+def standing_still(frames: StudyFrames) -> str:
+    """The sentence naming the policies that barely move (:func:`~gppo.analysis.behaviour.
+    barely_moving`), or saying that none does; empty when no task reports a distance."""
+    if not measures_distance(frames):
+        return ""
+    still = barely_moving(frames)
+    limit = f"{STILL_DISTANCE:g} m"
+    if still.empty:
+        return (
+            f"Every policy moves: no mean forward distance is under {limit}, so no return "
+            "here is earned by standing still."
+        )
+    cells = []
+    for (algorithm, task), group in still.groupby(["algorithm", "label"], sort=False):
+        where = "; ".join(f"{r.eval_perturbation}: {r.distance:.2f} m" for r in group.itertuples())
+        cells.append(f"{algorithm} on {task} ({where})")
+    return (
+        f"These policies barely move (mean forward distance under {limit}): "
+        + ", ".join(cells)
+        + ". Their returns are earned by staying up, not by moving forward: a task that pays "
+        "for every step alive (Walker2d-v5: +1 a step) scores a policy that stands for its "
+        "1000 steps about 1000 under any gravity."
     )
 
 
