@@ -9,10 +9,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_results import write_study_file, write_synthetic_study
+from test_results import GRID, grid_return, write_study_file, write_synthetic_study
 
 from gppo.analysis import figures
 from gppo.cli import main
+from gppo.study.plan import expand
+from gppo.study.spec import load_study
 
 ENVS = ("InvertedPendulum-v5", "Walker2d-v5")
 EVALUATE = ("nominal", "gravity=0.5", "gravity=moon", "mass=1.2")
@@ -62,6 +64,8 @@ def test_the_report_holds_every_table_and_figure(report: Path) -> None:
     html = (report / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 6
     assert "figures/" not in html.replace("data:image", "")  # nothing linked, all inside
+    assert "Robustness grid" not in text  # the study has no grid
+    assert not any("grid" in name for name in names)
 
 
 def test_the_report_shows_no_absolute_path_of_this_machine(study: Path, report: Path) -> None:
@@ -233,3 +237,29 @@ def test_a_failed_report_leaves_the_previous_one(
     monkeypatch.undo()
     assert main(["report", str(study), "--reps", "100", "--out", str(out)]) == 0
     assert (out / "tuning" / "history.png").read_bytes() == b"png"
+
+
+def test_the_report_of_a_study_with_a_grid(tmp_path: Path) -> None:
+    """The grid table holds, per algorithm, each run's minimum over the grid's points of the
+    mean return it logged there, aggregated over the runs; a heatmap per grid task."""
+    study = write_synthetic_study(tmp_path, envs=ENVS, evaluate=("nominal",), grid=GRID)
+    assert main(["report", str(study), "--reps", "100"]) == 0
+    report = study.parent / "out" / "report"
+    grid = pd.read_csv(report / "tables" / "grid.csv").set_index("algorithm")
+    assert set(grid["env"]) == {"Walker2d-v5"}  # the grid's one environment
+    runs = [r for r in expand(load_study(study)).runs if r.eval_grid]
+    for algorithm in ("gppo", "ppo"):
+        mine = [r for r in runs if r.algorithm == algorithm]
+        worst = [min(grid_return(r, p) for p in r.eval_grid) for r in mine]
+        means = [sum(grid_return(r, p) for p in r.eval_grid) / len(r.eval_grid) for r in mine]
+        row = grid.loc[algorithm]
+        assert (row["runs"], row["points"]) == (3, 6)
+        assert row["worst_mean"] == pytest.approx(sum(worst) / 3)
+        assert row["worst_iqm"] == pytest.approx(sum(worst) / 3)  # three runs: their mean
+        assert row["grid_mean_iqm"] == pytest.approx(sum(means) / 3)
+    text = (report / "report.md").read_text()
+    assert "## Robustness grid" in text
+    assert "4 episodes per point" in text
+    assert "](figures/grid_Walker2d-v5.png)" in text
+    assert (report / "figures" / "grid_Walker2d-v5.pdf").is_file()
+    assert not (report / "figures" / "grid_InvertedPendulum-v5.png").exists()

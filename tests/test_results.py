@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 from mlflow.entities import Metric
 
-from gppo.analysis.frames import GPPO_UNCERTAINTY, TRAIN_RETURN
-from gppo.envs.perturbations import gravity_scale
+from gppo.analysis.frames import GPPO_UNCERTAINTY, GRID_AXES, GRID_COLUMNS, TRAIN_RETURN
+from gppo.envs.perturbations import SCALE_AXES, gravity_scale, parse_perturbation
 from gppo.study.plan import RunSpec, expand
 from gppo.study.results import load_results, resolve_store, study_hash
 from gppo.study.spec import load_study
@@ -40,8 +40,10 @@ def write_study_file(
     seeds: int = 3,
     eval_episodes: int = 10,
     steps: int = 10_000,
+    grid: str | None = None,
 ) -> Path:
-    """A study file for the synthetic store (output ``root/out``), as a researcher writes it."""
+    """A study file for the synthetic store (output ``root/out``), as a researcher writes it;
+    ``grid``: the ``evaluate_grid`` section's flow mapping, if any."""
     root.mkdir(parents=True, exist_ok=True)
     path = root / "study.yaml"
     path.write_text(
@@ -53,6 +55,7 @@ def write_study_file(
         f"  train: [{', '.join(train)}]\n"
         f"  evaluate: [{', '.join(evaluate)}]\n"
         f"evaluation: {{episodes: {eval_episodes}}}\n"
+        + (f"evaluate_grid: {grid}\n" if grid is not None else "")
     )
     return path
 
@@ -60,6 +63,34 @@ def write_study_file(
 def _rng(run: RunSpec) -> np.random.Generator:
     digest = hashlib.sha256(run.name.encode()).digest()
     return np.random.default_rng(int.from_bytes(digest[:8], "little"))
+
+
+def grid_return(run: RunSpec, point: str) -> float:
+    """The synthetic mean return of a run at a grid point: lower the further the point's
+    scales are from 1, with a dip of its own per seed at the grid's ``seed % points``-th point
+    (so that runs have their worst case at different points)."""
+    scales = parse_perturbation(point)
+    far = sum(abs(math.log2(float(getattr(item, "scale", 1.0)))) for item in scales.items)
+    dip = 300.0 if run.eval_grid.index(point) == run.seed % len(run.eval_grid) else 0.0
+    return 1000 * _SKILL.get(run.algorithm, 0.5) - 100.0 * far - dip + 10.0 * run.seed
+
+
+def _grid_metrics(run: RunSpec, stamp: int) -> list[Metric]:
+    """``grid/<point>/<stat>`` of one synthetic run, as a cell logs them (a distance only on
+    locomotion tasks)."""
+    metrics = []
+    for point in run.eval_grid:
+        values = {
+            "return_mean": grid_return(run, point),
+            "return_std": 5.0,
+            "length_mean": 200.0 + run.eval_grid.index(point),
+        }
+        if not run.env_id.startswith("InvertedPendulum"):
+            values["distance_mean"] = 0.5 + 0.1 * run.eval_grid.index(point)
+        for stat, value in values.items():
+            key = metric_key("grid", point, stat)
+            metrics.append(Metric(key, value, stamp, run.budget_amount))
+    return metrics
 
 
 def _run_data(
@@ -100,6 +131,7 @@ def _run_data(
             metrics.append(Metric(metric_key("final", text, stat), float(value), stamp, steps))
         if text == "nominal":
             nominal = float(ep.mean())
+    metrics += _grid_metrics(run, stamp)
     metrics.append(Metric("train/env_steps", float(steps), stamp, steps))
     metrics.append(Metric("train/total_episodes", float(train_episodes), stamp, steps))
     return metrics, out.getvalue(), nominal
@@ -110,6 +142,7 @@ def write_synthetic_study(
     *,
     skip: Collection[str] = (),
     fail: Collection[str] = (),
+    no_grid: Collection[str] = (),
     train_episodes: int = 40,
     curve_points: int = 10,
     **study: object,
@@ -120,6 +153,7 @@ def write_synthetic_study(
         root: folder for ``study.yaml`` and the study's output ``out/``.
         skip: run names never run (missing cells).
         fail: run names whose only run FAILED (partial metrics, no evaluation).
+        no_grid: run names that FINISHED without logging their grid metrics.
         train_episodes: training episodes logged per run.
         curve_points: points of each GPPO uncertainty history.
         **study: :func:`write_study_file`'s arguments.
@@ -137,6 +171,8 @@ def write_synthetic_study(
             continue
         run_id = store.create_run(experiment, cell_tags(run, parent, provenance), run.name)
         metrics, evaluation, _ = _run_data(run, train_episodes, curve_points)
+        if run.name in no_grid:
+            metrics = [m for m in metrics if not m.key.startswith("grid/")]
         spec_dict = run.to_dict()
         params = flatten("", {"config": run.config, "budget": spec_dict["budget"]})
         if run.name in fail:
@@ -276,3 +312,66 @@ def test_the_synthetic_store_holds_one_finished_run_per_cell(tmp_path: Path) -> 
     assert set(frames.cells["status"]) == {"FINISHED"}
     assert frames.cells["run_id"].str.len().gt(0).all()
     assert frames.problems == ()
+
+
+GRID = "{gravity: [0.5, 1, 2], friction: [1, 2], episodes: 4, environments: [Walker2d-v5]}"
+#: The grid's points in grid order (gravity outer), with their gravity, mass, friction scales.
+SCALES = {
+    "gravity=0.5": (0.5, 1.0, 1.0),
+    "gravity=0.5,friction=2": (0.5, 1.0, 2.0),
+    "nominal": (1.0, 1.0, 1.0),
+    "friction=2": (1.0, 1.0, 2.0),
+    "gravity=2": (2.0, 1.0, 1.0),
+    "gravity=2,friction=2": (2.0, 1.0, 2.0),
+}
+
+
+def test_the_grid_metrics_of_every_finished_cell_are_read(tmp_path: Path) -> None:
+    """Each FINISHED cell of a grid environment gives one row per grid point, in grid order,
+    with the point's scales and the metrics it logged; a cell of another environment none; a
+    cell that logged no grid metrics a problem per point."""
+    lacking = "ppo/Walker2d-v5/nominal/seed=1"
+    path = write_synthetic_study(
+        tmp_path,
+        envs=("InvertedPendulum-v5", "Walker2d-v5"),
+        seeds=2,
+        grid=GRID,
+        no_grid={lacking},
+        fail={"gppo/Walker2d-v5/nominal/seed=0"},
+    )
+    spec = load_study(path)
+    plan = expand(spec)
+    frames = load_results(spec, plan)
+    assert frames.grid_axes == ("gravity", "friction")
+    assert frames.grid_episodes == 4
+    assert list(frames.grid.columns) == list(GRID_COLUMNS)
+    points = list(SCALES)
+    assert set(frames.grid["env"]) == {"Walker2d-v5"}
+    read = frames.grid.groupby(["algorithm", "seed"], sort=False)["grid_point"].agg(list)
+    assert read.to_dict() == {("gppo", 1): points, ("ppo", 0): points}
+    runs = {r.name: r for r in plan.runs}
+    for row in frames.grid.itertuples():
+        run = runs[f"{row.algorithm}/{row.env}/nominal/seed={row.seed}"]
+        assert row.return_mean == grid_return(run, row.grid_point)
+        assert row.return_std == 5.0
+        assert row.length_mean == 200.0 + run.eval_grid.index(row.grid_point)
+        assert row.distance_mean == pytest.approx(0.5 + 0.1 * run.eval_grid.index(row.grid_point))
+        assert row.run_id == frames.cells.set_index("name").loc[run.name, "run_id"]
+        assert (row.gravity, row.mass, row.friction) == SCALES[row.grid_point]
+    missing = [p for p in frames.problems if lacking in p]
+    assert len(missing) == len(points)
+    assert "has no metric grid/gravity:0.5 friction:2/return_mean" in "\n".join(missing)
+    assert len(frames.problems) == len(points)  # nothing else is missing
+
+
+def test_a_study_without_a_grid_reads_no_grid(synthetic: Path) -> None:
+    spec = load_study(synthetic)
+    frames = load_results(spec, expand(spec))
+    assert frames.grid.empty
+    assert list(frames.grid.columns) == list(GRID_COLUMNS)
+    assert (frames.grid_axes, frames.grid_episodes) == ((), 0)
+
+
+def test_the_analysis_names_the_axes_the_engine_scales() -> None:
+    """gppo.analysis may not import the engine, so it keeps its own copy of the axes."""
+    assert GRID_AXES == SCALE_AXES

@@ -8,7 +8,10 @@ the status of their latest attempt (FAILED, KILLED, RUNNING) or as ``missing``.
 What is read per FINISHED run: the final evaluation summaries (``final/<pert>/return_mean``,
 ``return_std``, ``length_mean``, ``distance_mean``) from the run's latest metrics; the
 per-episode final returns from its ``evaluation.csv`` artifact (or, if that cannot be read,
-nothing per episode and a problem noted); the training returns' history
+nothing per episode and a problem noted); for a cell evaluated on the study's robustness grid
+(``evaluate_grid``; the plan's ``eval_grid``), each grid point's summaries
+(``grid/<point>/return_mean``, ``return_std``, ``length_mean``, ``distance_mean``), a point
+without its mean return left out with a problem noted; the training returns' history
 ``train/episode_return`` (one point per episode, in order, so a point's position is its episode
 number); and for GPPO the uncertainty and calibration histories. Artifacts of a sqlite store
 are read from the study folder next to the database, so a study folder copied elsewhere
@@ -36,6 +39,8 @@ from gppo.analysis.frames import (
     EPISODE_COLUMNS,
     FINAL_COLUMNS,
     GPPO_UNCERTAINTY,
+    GRID_AXES,
+    GRID_COLUMNS,
     TRAIN_RETURN,
     StudyFrames,
     empty_frame,
@@ -62,8 +67,11 @@ log = logging.getLogger(__name__)
 StageSink = Callable[[str], None]
 #: Packages whose versions decide the report's statistics (the runs' own are in their tags).
 REPORT_PACKAGES = ("gppo-study", "rliable", "arch", "numpy", "scipy", "pandas", "matplotlib")
-#: The final evaluation's summary metrics of each perturbation: ``final/<pert>/<stat>``.
+#: The final evaluation's summary metrics of each perturbation: ``final/<pert>/<stat>``, and
+#: the grid's of each point: ``grid/<point>/<stat>``.
 _FINAL_STATS = ("return_mean", "return_std", "length_mean", "distance_mean")
+#: A grid point's scales per axis, by its canonical string.
+GridScales = dict[str, dict[str, float]]
 
 
 def resolve_store(spec: StudySpec, store: str | None) -> str:
@@ -199,6 +207,30 @@ def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, An
     return rows
 
 
+def _grid_rows(
+    run: RunSpec, picked: Run, reader: _Reader, scales: GridScales
+) -> list[dict[str, Any]]:
+    """One row per point of the run's grid (:data:`~gppo.analysis.frames.GRID_COLUMNS`)."""
+    rows = []
+    metrics = picked.data.metrics
+    for point in run.eval_grid:
+        values = {s: metrics.get(metric_key("grid", point, s), math.nan) for s in _FINAL_STATS}
+        if math.isnan(values["return_mean"]):
+            key = metric_key("grid", point, "return_mean")
+            reader.problems.append(f"run {run.name} ({picked.info.run_id}) has no metric {key}")
+            continue
+        rows.append(
+            {
+                **_keys(run),
+                "run_id": picked.info.run_id,
+                "grid_point": point,
+                **{axis: float(scales[point].get(axis, 1.0)) for axis in GRID_AXES},
+                **values,
+            }
+        )
+    return rows
+
+
 def _episode_frame(run: RunSpec, picked: Run, reader: _Reader) -> pd.DataFrame | None:
     text = reader.artifact_text(picked, "evaluation.csv")
     if text is None:
@@ -321,6 +353,9 @@ def load_results(
     )
     finished = [(cell, picked) for cell, _, picked in picks if picked is not None]
     final_rows: list[dict[str, Any]] = []
+    grid_rows: list[dict[str, Any]] = []
+    grid = spec.evaluate_grid
+    scales: GridScales = dict(grid.points()) if grid is not None else {}
     episodes: list[pd.DataFrame] = []
     curves: list[pd.DataFrame] = []
     problems: list[str] = []
@@ -329,6 +364,7 @@ def load_results(
         say(f"reading {len(finished)} finished runs of {len(plan.runs)} planned")
         for i, (cell, picked) in enumerate(finished, 1):
             final_rows += _final_rows(cell, picked, reader)
+            grid_rows += _grid_rows(cell, picked, reader, scales)
             frame = _episode_frame(cell, picked, reader)
             if frame is not None:
                 episodes.append(frame)
@@ -348,4 +384,7 @@ def load_results(
         eval_perturbations=spec.perturbations.evaluate,
         provenance=_provenance(spec, plan, uri, cells, [p for _, p in finished]),
         problems=tuple(problems),
+        grid=pd.DataFrame(grid_rows, columns=list(GRID_COLUMNS)),
+        grid_axes=tuple(grid.axes) if grid is not None else (),
+        grid_episodes=grid.episodes if grid is not None else 0,
     )
