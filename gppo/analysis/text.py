@@ -200,9 +200,9 @@ def standing_still(frames: StudyFrames) -> str:
     return (
         f"These policies barely move (mean forward distance under {limit}): "
         + ", ".join(cells)
-        + ". Their returns are earned by staying up, not by moving forward: a task that pays "
-        "for every step alive (Walker2d-v5: +1 a step) scores a policy that stands for its "
-        "1000 steps about 1000 under any gravity."
+        + ". Their returns are not earned by moving forward: on a task that pays for every step "
+        "alive (Walker2d-v5: +1 a step) a policy that stands for its 1000 steps scores about "
+        "1000 under any gravity, so read their robustness with the episode lengths beside it."
     )
 
 
