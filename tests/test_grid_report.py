@@ -309,6 +309,13 @@ def test_the_grid_table() -> None:
     assert {"env", "train_perturbation", "worst_iqm", "grid_mean_iqm"} <= set(table.data.columns)
     unknown = tables.grid_table(grid.grid_estimates(data, SETTINGS), 0)
     assert "episodes per point" not in unknown.display.columns
+    only_a = with_grid(walker(("a", "b")), grid_rows(TWO_AXES, _two_axes, ("a",)), TWO_AXES)
+    est = grid.grid_estimates(only_a, SETTINGS).set_index("algorithm")
+    assert est.loc["b", "runs"] == 0
+    assert math.isnan(est.loc["b", "worst_iqm"])
+    shown = tables.grid_table(est.reset_index(), 10).display.set_index("algorithm").loc["b"]
+    assert shown["worst case IQM [95% CI]"] == "no grid result"
+    assert shown["worst point"] == tables.EMPTY
 
 
 def _report(data: StudyFrames, out: Path) -> tuple[str, set[str]]:

@@ -251,8 +251,10 @@ def grid_heatmaps(
     of the mean return over runs and over the third axis (:func:`gppo.analysis.grid.heatmap`),
     annotated, on one colour scale; for a grid of one axis, the mean return against its scale,
     a line per algorithm. None when no algorithm has grid results on the task."""
+    if not axes:
+        return None
     present = [a for a in algorithms if not axis_means(grid, a, task, axes[:1]).empty]
-    if not present or not axes:
+    if not present:
         return None
     pairs = axis_pairs(axes)
     if not pairs:

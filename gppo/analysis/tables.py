@@ -227,7 +227,7 @@ def grid_table(grid: pd.DataFrame, episodes: int) -> Table:
             "runs": str(r.runs),
             "worst case IQM [95% CI]": interval(r.worst_iqm, r.worst_iqm_low, r.worst_iqm_high)
             if r.runs
-            else "no finished run",
+            else "no grid result",
             "worst case mean [95% CI]": interval(r.worst_mean, r.worst_mean_low, r.worst_mean_high),
             "grid mean IQM [95% CI]": interval(
                 r.grid_mean_iqm, r.grid_mean_iqm_low, r.grid_mean_iqm_high
