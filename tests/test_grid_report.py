@@ -345,6 +345,10 @@ def test_a_report_with_a_grid_has_its_section_table_and_heatmaps(tmp_path: Path)
     assert list(csv["algorithm"]) == ["a", "b"]
     worst = grid.run_summaries(rows).groupby("algorithm")["worst"].mean()
     np.testing.assert_allclose(csv["worst_mean"], worst.to_numpy(float))
+    _report(data, tmp_path / "again")
+    for name in sorted(names):  # the same frames give the same bytes, figures included
+        first = (tmp_path / "rep" / name).read_bytes()
+        assert (tmp_path / "again" / name).read_bytes() == first, name
 
 
 def test_a_report_without_a_grid_has_no_grid_section(tmp_path: Path) -> None:
