@@ -11,11 +11,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import PurePosixPath
 from typing import Any
 
+from gppo.analysis.behaviour import STILL_DISTANCE, barely_moving, measures_distance
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
+from gppo.analysis.grid import grid_tasks
 from gppo.analysis.paper import Reference, findings
-from gppo.analysis.scores import KNOWN_RETURN_RANGE, reference_perturbation, tasks
+from gppo.analysis.scores import KNOWN_RETURN_RANGE, label, reference_perturbation, tasks
 from gppo.analysis.settings import Settings
 from gppo.analysis.summary import Estimates
 from gppo.analysis.tables import Table
@@ -162,16 +164,91 @@ def robustness(
         if "robustness" in drawn
         else "With fewer than two gravity settings evaluated there is no robustness curve."
     )
+    paragraphs = [
+        "Every trained model is evaluated on each evaluation perturbation "
+        f"({', '.join(frames.eval_perturbations)}). Per perturbation: the IQM of the runs' "
+        "final mean returns with its CI, their mean ± std over seeds, and the change of the "
+        f"IQM from `{ref}` (point estimates, absolute and relative). {figure}"
+    ]
+    still = standing_still(frames)
+    if still:
+        paragraphs.append(still)
     return Section(
         "Robustness",
-        (
-            "Every trained model is evaluated on each evaluation perturbation "
-            f"({', '.join(frames.eval_perturbations)}). Per perturbation: the IQM of the runs' "
-            "final mean returns with its CI, their mean ± std over seeds, and the change of the "
-            f"IQM from `{ref}` (point estimates, absolute and relative). {figure}",
-        ),
+        tuple(paragraphs),
         _tabs(made, "robustness"),
         _figs(drawn, "robustness"),
+    )
+
+
+def standing_still(frames: StudyFrames) -> str:
+    """The sentence naming the policies that barely move (:func:`~gppo.analysis.behaviour.
+    barely_moving`), or saying that none does; empty when no task reports a distance."""
+    if not measures_distance(frames):
+        return ""
+    still = barely_moving(frames)
+    limit = f"{STILL_DISTANCE:g} m"
+    if still.empty:
+        return (
+            f"Every policy moves: no mean forward distance is under {limit}, so no return "
+            "here is earned by standing still."
+        )
+    cells = []
+    for (algorithm, task), group in still.groupby(["algorithm", "label"], sort=False):
+        where = "; ".join(f"{r.eval_perturbation}: {r.distance:.2f} m" for r in group.itertuples())
+        cells.append(f"{algorithm} on {task} ({where})")
+    return (
+        f"These policies barely move (mean forward distance under {limit}): "
+        + ", ".join(cells)
+        + ". Their returns are not earned by moving forward: on a task that pays for every step "
+        "alive (Walker2d-v5: +1 a step) a policy that stands for its 1000 steps scores about "
+        "1000 under any gravity, so read their robustness with the episode lengths beside it."
+    )
+
+
+def robustness_grid(
+    frames: StudyFrames,
+    est: Estimates,
+    made: Mapping[str, Table],
+    drawn: Mapping[str, FigureFile],
+    settings: Settings,
+) -> Section:
+    """The robustness grid: the worst case over the grid, its table and heatmaps."""
+    axes = frames.grid_axes
+    scales = "; ".join(
+        f"{axis} " + ", ".join(f"x{v:g}" for v in sorted(set(frames.grid[axis].astype(float))))
+        for axis in axes
+    )
+    points = frames.grid["grid_point"].nunique()
+    labels = [label(frames, t) for t in grid_tasks(frames)]
+    episodes = (
+        f", {plural(frames.grid_episodes, 'episode')} per point" if frames.grid_episodes > 0 else ""
+    )
+    evaluation = frames.provenance.get("evaluation", {})
+    mode = "deterministic actions" if evaluation.get("deterministic", True) else "sampled actions"
+    heatmaps = (
+        "The figures show, per task, the mean return over runs"
+        + (" and over the third axis" if len(axes) == 3 else "")
+        + " at each pair of scales, one row per algorithm, on one colour scale per figure."
+        if len(axes) > 1
+        else f"The figures show, per task, the mean return over runs at each {axes[0]} scale."
+    )
+    return Section(
+        "Robustness grid",
+        (
+            f"Every trained model of {', '.join(labels)} is also evaluated on each point of a "
+            f"grid of dynamics scales ({scales}: {plural(points, 'point')}{episodes}, "
+            f"{mode}). As in RRLS (the Robust Reinforcement Learning Suite), a run's worst case "
+            "is the minimum over the grid's points of its mean return at that point; the table "
+            "then aggregates the runs' worst cases over seeds, their IQM and mean with "
+            f"{_ci(settings)}. Beside them: the IQM over seeds of each run's mean return over "
+            "the grid, the point where most runs have their worst case, and the mean episode "
+            "length"
+            + (" and forward distance" if est.grid["worst_distance"].notna().any() else "")
+            + f" at each run's worst point. {heatmaps}",
+        ),
+        _tabs(made, "grid"),
+        tuple(drawn[n] for n in drawn if n.startswith("grid_")),
     )
 
 
@@ -322,6 +399,7 @@ def sections(
         final_performance(frames, made, drawn, settings, est),
         evaluation(frames, made),
         robustness(frames, made, drawn),
+        *((robustness_grid(frames, est, made, drawn, settings),) if not frames.grid.empty else ()),
         improvement(made, drawn),
         curves(settings, drawn, "gppo_uncertainty" in drawn),
     ]
