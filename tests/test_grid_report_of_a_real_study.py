@@ -1,13 +1,17 @@
-"""The robustness grid's report on a store written by a real (tiny) study, not a hand-built one.
+"""The robustness grid of a real (tiny) study, from its cells' evaluations to its report.
 
-``gppo-study run`` trains and evaluates the cells, which log ``grid/<point>/<stat>`` for every
-point of a gravity x mass x friction grid; ``gppo-study report`` reads them back. A metric
-renamed on either side, a point read under another point's name or a worst case taken over the
-wrong thing leaves the grid table off the numbers the cells logged and fails here.
+``gppo-study run`` trains and evaluates the cells, which log ``grid/<point>/<stat>`` and a
+per-episode ``grid_evaluation.csv`` for every point of a gravity x mass x friction grid;
+``gppo-study report`` reads them back. What a cell logged is held against its episode tables
+and against a fresh evaluation of its saved agent under each point's dynamics, and the report's
+grid table against what the cells logged: a point evaluated under the wrong dynamics, a metric
+logged or read under another point's name, a summary computed wrongly or a worst case taken
+over the wrong thing fails here.
 """
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +19,12 @@ import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
 
+from gppo.checkpoint import load_checkpoint
 from gppo.cli import main
+from gppo.envs.make import EnvSpec
+from gppo.envs.perturbations import parse_perturbation
+from gppo.evaluation import evaluate
+from gppo.run_core import EVAL_SEED_OFFSET
 from gppo.study.tracking import metric_key
 
 POINTS = (
@@ -29,6 +38,7 @@ POINTS = (
     "gravity=0.5,mass=2,friction=2",
 )
 SEEDS = 2
+EPISODES = 2  # per grid point, and of the final evaluation
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +55,8 @@ algorithms:
   - {{name: ppo, overrides: {{rollout_steps: 64, minibatch_size: 64, epochs: 1, hidden: [8]}}}}
 environments:
   - {{id: Hopper-v5, steps: 128, num_envs: 2}}
-evaluation: {{episodes: 2}}
-evaluate_grid: {{gravity: [1, 0.5], mass: [1, 2], friction: [1, 2], episodes: 2}}
+evaluation: {{episodes: {EPISODES}}}
+evaluate_grid: {{gravity: [1, 0.5], mass: [1, 2], friction: [1, 2], episodes: {EPISODES}}}
 executor: {{kind: local, workers: 1}}
 system_metrics: false
 """)
@@ -114,3 +124,69 @@ def test_the_report_has_the_grid_section_and_its_heatmaps(real_grid_study: Path)
     assert "barely move (mean forward distance under 1 m)" in robustness or (
         "Every policy moves" in robustness
     )
+
+
+@pytest.fixture(scope="module")
+def seed_0_cell(real_grid_study: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    """``(latest metrics, artifact folder)`` of the seed-0 cell: its ``evaluation.csv``,
+    ``grid_evaluation.csv`` and checkpoint, downloaded from the store."""
+    client = MlflowClient(f"sqlite:///{real_grid_study.parent / 'out' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("real-grid")
+    assert experiment is not None
+    (cell,) = [
+        run
+        for run in client.search_runs([experiment.experiment_id])
+        if run.data.tags.get("gppo.role") == "cell" and run.data.tags["gppo.seed"] == "0"
+    ]
+    folder = tmp_path_factory.mktemp("seed_0_artifacts")
+    for name in ("evaluation.csv", "grid_evaluation.csv", "checkpoint.pt"):
+        client.download_artifacts(cell.info.run_id, name, str(folder))
+    return cell.data.metrics, folder
+
+
+def _table(folder: Path, name: str) -> pd.DataFrame:
+    return pd.read_csv(io.StringIO((folder / name).read_text()), dtype={"perturbation": str})
+
+
+def test_every_grid_point_is_logged_from_its_own_episodes(seed_0_cell: tuple) -> None:
+    metrics, folder = seed_0_cell
+    episodes = _table(folder, "grid_evaluation.csv")
+    assert list(episodes["perturbation"].unique()) == list(POINTS)  # the grid's order
+    for point in POINTS:
+        rows = episodes[episodes["perturbation"] == point]
+        assert len(rows) == EPISODES
+        returns = rows["return"].to_numpy()
+        assert metrics[metric_key("grid", point, "return_mean")] == pytest.approx(returns.mean())
+        assert metrics[metric_key("grid", point, "return_std")] == pytest.approx(returns.std())
+        length = rows["length"].mean()
+        assert metrics[metric_key("grid", point, "length_mean")] == pytest.approx(length)
+        distance = rows["distance"].mean()
+        assert metrics[metric_key("grid", point, "distance_mean")] == pytest.approx(distance)
+
+
+def test_each_point_is_evaluated_under_its_own_dynamics(seed_0_cell: tuple) -> None:
+    _, folder = seed_0_cell
+    agent = load_checkpoint(folder / "checkpoint.pt").agent
+    episodes = _table(folder, "grid_evaluation.csv")
+    returns = {}
+    for point in POINTS:
+        env = EnvSpec("Hopper-v5", parse_perturbation(point), num_envs=2)
+        again = evaluate(agent, env, EPISODES, seed=0 + EVAL_SEED_OFFSET)
+        logged = episodes[episodes["perturbation"] == point]
+        np.testing.assert_allclose(logged["return"], again.returns, rtol=1e-12)
+        np.testing.assert_array_equal(logged["length"], again.lengths)
+        np.testing.assert_allclose(logged["distance"], again.distances, rtol=1e-12)
+        returns[point] = tuple(again.returns)
+    # Same seeds and policy: every perturbed point's episodes differ from the nominal ones.
+    assert all(returns[p] != returns["nominal"] for p in POINTS if p != "nominal")
+
+
+def test_the_final_evaluation_logs_the_forward_distance_of_its_episodes(
+    seed_0_cell: tuple,
+) -> None:
+    metrics, folder = seed_0_cell
+    final = _table(folder, "evaluation.csv")
+    assert len(final) == EPISODES
+    assert final["distance"].notna().all()
+    assert metrics["final/nominal/distance_mean"] == pytest.approx(final["distance"].mean())
+    assert metrics["final/nominal/length_mean"] == pytest.approx(final["length"].mean())
