@@ -12,6 +12,7 @@ over the wrong thing fails here.
 from __future__ import annotations
 
 import io
+import json
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,14 @@ def test_the_report_has_the_grid_section_and_its_heatmaps(real_grid_study: Path)
     assert "](figures/grid_Hopper-v5.png)" in section
     for ext in ("png", "pdf"):
         assert (report / "figures" / f"grid_Hopper-v5.{ext}").stat().st_size > 0
+    provenance = json.loads((report / "provenance.json").read_text())
+    assert provenance["evaluate_grid"] == {
+        "gravity": [1.0, 0.5],
+        "mass": [1.0, 2.0],
+        "friction": [1.0, 2.0],
+        "episodes": EPISODES,
+        "environments": None,
+    }
     robustness = text.split("## Robustness\n", 1)[1].split("\n## ", 1)[0]
     # Hopper-v5 reports its forward distance, so the text says whether the policies move.
     assert "barely move (mean forward distance under 1 m)" in robustness or (

@@ -297,6 +297,11 @@ def _provenance(
         "study_hash": study_hash(plan),
         "planned_runs": len(plan.runs),
         "evaluation": spec.evaluation.model_dump(mode="json"),
+        **(
+            {"evaluate_grid": spec.evaluate_grid.model_dump(mode="json")}
+            if spec.evaluate_grid is not None
+            else {}
+        ),
         "tracking_uri": _absolute(uri),
         "git_commits": tag_values("git_commit"),
         "numerics": _numerics(picked),
