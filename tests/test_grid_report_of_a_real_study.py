@@ -107,6 +107,16 @@ def test_the_grid_table_holds_each_runs_minimum_over_the_points_it_logged(
     distances = [logged[s][worst[s]]["distance_mean"] for s in sorted(logged)]
     assert row.worst_length == pytest.approx(np.mean(lengths), rel=1e-12)
     assert row.worst_distance == pytest.approx(np.mean(distances), rel=1e-12)
+    # The study's parent run carries the same numbers, as the report computed them.
+    client = MlflowClient(f"sqlite:///{real_grid_study.parent / 'out' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("real-grid")
+    assert experiment is not None
+    (parent,) = client.search_runs([experiment.experiment_id], "tags.`gppo.role` = 'study'")
+    shown = parent.data.metrics
+    for name, column in (("grid_worst_iqm", "worst_iqm"), ("grid_mean_iqm", "grid_mean_iqm")):
+        for suffix in ("", "_low", "_high"):
+            value = getattr(row, f"{column}{suffix}")
+            assert shown[f"{name}{suffix}/ppo/Hopper-v5"] == pytest.approx(value, rel=1e-9)
 
 
 def test_the_report_has_the_grid_section_and_its_heatmaps(real_grid_study: Path) -> None:

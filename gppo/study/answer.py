@@ -7,6 +7,10 @@ After ``gppo-study run`` and ``gppo-study report`` the study's parent run (``gpp
   seeds of the runs' final mean returns under each evaluation variant and its stratified
   bootstrap CI, exactly the report's robustness table (whose reference-variant rows are the
   final table);
+- ``grid_worst_iqm/<algorithm>/<task>`` and ``grid_mean_iqm/...``, each with ``_low`` and
+  ``_high``, for a study with an evaluation grid: the IQM over seeds of each run's worst case
+  over the grid (the minimum of its points' mean returns) and of its mean over the grid, as the
+  report's grid table;
 - ``p_improvement/<x>/<y>`` with ``p_improvement_low/...`` and ``p_improvement_high/...``:
   P(a run of x beats a run of y) averaged over the tasks both have, as the report's
   improvement table's "all tasks" row.
@@ -37,7 +41,7 @@ from pathlib import Path
 
 from mlflow.entities import Metric
 
-from gppo.analysis import summary
+from gppo.analysis import grid, summary
 from gppo.analysis.frames import StudyFrames
 from gppo.analysis.settings import Settings
 from gppo.study.plan import Plan
@@ -73,6 +77,12 @@ def headline(frames: StudyFrames, settings: Settings, by: str) -> Answer:
             for name, value in (("iqm", r.iqm), ("iqm_low", r.low), ("iqm_high", r.high)):
                 key = metric_key(name, str(r.algorithm), str(r.label), str(r.eval_perturbation))
                 metrics[key] = float(value)
+    if not frames.grid.empty:
+        for r in grid.grid_estimates(frames, settings).itertuples():
+            for quantity, name in (("worst", "grid_worst"), ("grid_mean", "grid_mean")):
+                for suffix in ("", "_low", "_high"):
+                    key = metric_key(f"{name}_iqm{suffix}", str(r.algorithm), str(r.label))
+                    metrics[key] = float(getattr(r, f"{quantity}_iqm{suffix}"))
     improvement = summary.improvement_estimates(frames, settings)
     for r in improvement[improvement["task"] == ALL_TASKS].itertuples():
         for name, value in (
