@@ -96,11 +96,21 @@ def main() -> int:
                 bad = {n: o for n, o in result.items() if o not in ("passed", "skipped")}
                 print(
                     f"round {round_}/{args.rounds}: {len(result) - len(bad)} of {len(result)} "
-                    f"passed or skipped in {seconds:.0f} s"
+                    f"passed or skipped in {seconds:.0f} s, load average {os.getloadavg()[0]:.1f}"
                     + (f"; not passed: {bad}" if bad else ""),
                     flush=True,
                 )
-                log.append({"round": round_, "seconds": round(seconds, 1), "outcomes": result})
+                # The 1-minute load average at the round's end: what the machine was doing
+                # besides (other work counts as load too).
+                load_avg = round(os.getloadavg()[0], 2)
+                log.append(
+                    {
+                        "round": round_,
+                        "seconds": round(seconds, 1),
+                        "load_average": load_avg,
+                        "outcomes": result,
+                    }
+                )
                 if args.out:
                     args.out.write_text(
                         json.dumps(
