@@ -176,8 +176,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 f"{speed.eval_steps_per_s:,.0f} evaluation env-steps/s"
             )
 
-        err.print("calibrating: a short training run per algorithm and environment ...")
-        est = estimate(plan, workers, calibrated)
+        # As many copies at once as workers will train side by side (one per core at most).
+        together = min(workers or 1, os.cpu_count() or 1)
+        copies = f", {together} copies at once as {together} workers run" if together > 1 else ""
+        err.print(f"calibrating: a short training run per algorithm and environment{copies} ...")
+        est = estimate(plan, workers, calibrated, together=together)
         out.print(estimate_table(est))
         for line in estimate_summary(est):
             out.print(line)

@@ -15,6 +15,7 @@ from gppo.run_core import RunHooks, execute
 from gppo.study.estimate import (
     Throughput,
     calibrate,
+    calibrate_together,
     calibration_key,
     episode_steps,
     estimate_cell,
@@ -166,3 +167,19 @@ def test_the_estimate_is_within_a_stated_factor_of_a_measured_run(tmp_path: Path
     assert low / TRAIN_FACTOR <= training <= high * TRAIN_FACTOR, (training, estimated)
     low, high = estimated.total_s
     assert low / TOTAL_FACTOR <= total <= high * TOTAL_FACTOR, (total, estimated)
+
+
+def test_copies_calibrated_together_run_the_same_setup_each(tmp_path: Path) -> None:
+    """Two copies at once, in their own processes: each trains the cell's setup with its seed
+    (so the episodes they see are the ones one calibration sees) and the rates are theirs."""
+    (tmp_path / "study.yaml").write_text(STUDY)
+    plan = expand(load_study(tmp_path / "study.yaml"))
+    cell = next(r for r in plan.runs if r.algorithm == "ppo" and r.env_id.startswith("Inverted"))
+    alone = calibrate(cell, steps=1024)
+    together = calibrate_together(cell, 2, steps=1024)
+    assert together.mean_episode_length == alone.mean_episode_length
+    assert together.time_limit == alone.time_limit == 1000
+    assert math.isfinite(together.train_steps_per_s)
+    assert together.train_steps_per_s > 0
+    assert math.isfinite(together.eval_steps_per_s)
+    assert together.eval_steps_per_s > 0

@@ -16,18 +16,24 @@ one torch thread, as a worker runs it. From it:
   executor's ``workers``, or ``--workers``); a Ray cluster's size is unknown here, so without
   ``--workers`` only the longest cell (a floor on the wall time) is given.
 
-What it cannot know: throughput falls when workers share memory bandwidth (two workers on two
-cores each ran ~10-20% slower than one alone here), and learning changes the cost per step
-(DDPG's random start steps are cheaper, PPO and GPPO updates cost the same per step throughout).
+Workers that train side by side share the memory bandwidth and the caches, so each setup is
+calibrated by as many copies at once as the executor runs workers (at most one per core):
+cells are costed at the speed they have beside one another. What it cannot know: which cells
+will actually run beside which (a GPPO cell beside a PPO one runs faster than beside another
+GPPO one), time-sharing when there are more workers than cores, and how learning changes the
+cost per step (DDPG's random start steps are cheaper; longer episodes cost the same per step).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import multiprocessing
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from typing import Any
 
 import gymnasium as gym
 from rich.table import Table
@@ -152,6 +158,38 @@ def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
     return Throughput(train_rate, eval_rate, mean_len, time_limit(run.env_id))
 
 
+_start: Any = None  # the barrier of calibrate_together's worker processes
+
+
+def _start_together(barrier: Any) -> None:
+    global _start
+    _start = barrier
+
+
+def _calibrate_after_barrier(run: RunSpec, steps: int) -> Throughput:
+    _start.wait()
+    return calibrate(run, steps)
+
+
+def calibrate_together(run: RunSpec, copies: int, steps: int = CALIBRATION_STEPS) -> Throughput:
+    """``copies`` calibrations of ``run`` at once, each in its own process, started together:
+    what a cell costs when that many workers train side by side, sharing the memory bandwidth
+    and the caches (on a 2-core machine a GPPO cell beside another trains far slower than one
+    alone, more than CPU time spent waiting would say). The rates are the copies' means."""
+    if copies <= 1:
+        return calibrate(run, steps)
+    context = multiprocessing.get_context("spawn")
+    barrier = context.Barrier(copies)
+    with ProcessPoolExecutor(copies, context, _start_together, (barrier,)) as pool:
+        speeds = list(pool.map(_calibrate_after_barrier, [run] * copies, [steps] * copies))
+    return Throughput(
+        sum(s.train_steps_per_s for s in speeds) / copies,
+        sum(s.eval_steps_per_s for s in speeds) / copies,
+        speeds[0].mean_episode_length,
+        speeds[0].time_limit,
+    )
+
+
 def time_limit(env_id: str) -> int | None:
     """The registered episode cap of ``env_id`` (Gymnasium's ``max_episode_steps``)."""
     steps = gym.spec(env_id).max_episode_steps
@@ -193,13 +231,15 @@ def estimate(
     workers: int | None,
     on_calibrated: Callable[[RunSpec, Throughput], None] | None = None,
     steps: int = CALIBRATION_STEPS,
+    together: int = 1,
 ) -> StudyEstimate:
-    """Calibrate each distinct training setup of ``plan`` once, then cost every cell."""
+    """Calibrate each distinct training setup of ``plan`` once (``together`` copies at once,
+    :func:`calibrate_together`), then cost every cell."""
     speeds: dict[str, Throughput] = {}
     for run in plan.runs:
         key = calibration_key(run)
         if key not in speeds:
-            speeds[key] = calibrate(run, steps)
+            speeds[key] = calibrate_together(run, together, steps)
             if on_calibrated is not None:
                 on_calibrated(run, speeds[key])
     cells = tuple(estimate_cell(run, speeds[calibration_key(run)]) for run in plan.runs)
