@@ -25,7 +25,7 @@ import io
 import logging
 import math
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlparse
@@ -186,49 +186,49 @@ def _keys(run: RunSpec) -> dict[str, Any]:
     }
 
 
-def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, Any]]:
-    rows = []
+def _summaries(
+    run: RunSpec, picked: Run, reader: _Reader, prefix: str, names: Sequence[str]
+) -> Iterator[tuple[str, dict[str, float]]]:
+    """``(name, {stat: value})`` for each evaluation variant or grid point ``names`` whose
+    ``<prefix>/<name>/return_mean`` the run logged (:data:`_FINAL_STATS`, NaN where a stat is
+    missing); a missing mean return is a problem, and the name is left out."""
     metrics = picked.data.metrics
-    for text in run.eval_perturbations:
-        values = {s: metrics.get(metric_key("final", text, s), math.nan) for s in _FINAL_STATS}
+    for text in names:
+        values = {s: metrics.get(metric_key(prefix, text, s), math.nan) for s in _FINAL_STATS}
         if math.isnan(values["return_mean"]):
-            key = metric_key("final", text, "return_mean")
+            key = metric_key(prefix, text, "return_mean")
             reader.problems.append(f"run {run.name} ({picked.info.run_id}) has no metric {key}")
             continue
-        rows.append(
-            {
-                **_keys(run),
-                "run_id": picked.info.run_id,
-                "eval_perturbation": text,
-                "gravity_scale": gravity_scale(run.env_id, text),
-                **values,
-            }
-        )
-    return rows
+        yield text, values
+
+
+def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, Any]]:
+    return [
+        {
+            **_keys(run),
+            "run_id": picked.info.run_id,
+            "eval_perturbation": text,
+            "gravity_scale": gravity_scale(run.env_id, text),
+            **values,
+        }
+        for text, values in _summaries(run, picked, reader, "final", run.eval_perturbations)
+    ]
 
 
 def _grid_rows(
     run: RunSpec, picked: Run, reader: _Reader, scales: GridScales
 ) -> list[dict[str, Any]]:
     """One row per point of the run's grid (:data:`~gppo.analysis.frames.GRID_COLUMNS`)."""
-    rows = []
-    metrics = picked.data.metrics
-    for point in run.eval_grid:
-        values = {s: metrics.get(metric_key("grid", point, s), math.nan) for s in _FINAL_STATS}
-        if math.isnan(values["return_mean"]):
-            key = metric_key("grid", point, "return_mean")
-            reader.problems.append(f"run {run.name} ({picked.info.run_id}) has no metric {key}")
-            continue
-        rows.append(
-            {
-                **_keys(run),
-                "run_id": picked.info.run_id,
-                "grid_point": point,
-                **{axis: float(scales[point].get(axis, 1.0)) for axis in GRID_AXES},
-                **values,
-            }
-        )
-    return rows
+    return [
+        {
+            **_keys(run),
+            "run_id": picked.info.run_id,
+            "grid_point": point,
+            **{axis: float(scales[point].get(axis, 1.0)) for axis in GRID_AXES},
+            **values,
+        }
+        for point, values in _summaries(run, picked, reader, "grid", run.eval_grid)
+    ]
 
 
 def _episode_frame(run: RunSpec, picked: Run, reader: _Reader) -> pd.DataFrame | None:
