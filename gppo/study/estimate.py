@@ -174,8 +174,8 @@ def _calibrate_after_barrier(run: RunSpec, steps: int) -> Throughput:
 def calibrate_together(run: RunSpec, copies: int, steps: int = CALIBRATION_STEPS) -> Throughput:
     """``copies`` calibrations of ``run`` at once, each in its own process, started together:
     what a cell costs when that many workers train side by side, sharing the memory bandwidth
-    and the caches (on a 2-core machine a GPPO cell beside another trains far slower than one
-    alone, more than CPU time spent waiting would say). The rates are the copies' means."""
+    and the caches. (On this project's 2-core machine, in CPU time, PPO on Walker2d-v5 trained
+    10% slower beside a copy of itself and GPPO 1% slower.) The rates are the copies' means."""
     if copies <= 1:
         return calibrate(run, steps)
     context = multiprocessing.get_context("spawn")
