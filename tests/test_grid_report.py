@@ -4,6 +4,7 @@ sentence naming the policies that barely move."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -415,3 +416,32 @@ def test_the_text_says_when_every_policy_moves_or_no_task_measures_distance() ->
     assert not behaviour.measures_distance(pendulum)
     assert text.standing_still(pendulum) == ""
     assert math.isnan(pendulum.final["distance_mean"].iloc[0])
+
+
+def test_the_runs_that_barely_move_are_named_one_by_one() -> None:
+    """A cell's mean distance can hide a run that stands: a's seeds walk 0.2 m and 2 m on
+    nominal (mean 1.1 m, so the cell moves), and the text names seed 0 anyway."""
+    data = frames({("a", "Hopper-v5"): [1.0, 2.0], ("b", "Hopper-v5"): [3.0]})
+    final = data.final.copy()
+    stands = (final["algorithm"] == "a") & (final["seed"] == 0)
+    final.loc[stands, "distance_mean"] = 0.2
+    data = dataclasses.replace(data, final=final)
+    assert behaviour.barely_moving(data).empty  # a: 1.1 m, b: 1 m on average
+    runs = behaviour.still_runs(data, "nominal")
+    assert list(zip(runs["algorithm"], runs["seed"], runs["of"], strict=True)) == [("a", 0, 2)]
+    row = final[stands].iloc[0]
+    assert runs["return_mean"].iloc[0] == row["return_mean"]
+    assert runs["length_mean"].iloc[0] == row["length_mean"]
+    # A higher threshold takes b's only run (1 m) and a's other one (2 m) stays out.
+    wider = behaviour.still_runs(data, "nominal", threshold=1.5)
+    assert list(zip(wider["algorithm"], wider["seed"], wider["of"], strict=True)) == [
+        ("a", 0, 2),
+        ("b", 0, 1),
+    ]
+    sentence = text.standing_still(data)
+    assert sentence.startswith("Every cell's policies move on average")
+    assert (
+        "Run by run on `nominal`, these barely move (under 1 m): a on Hopper-v5, 1 of 2 runs: "
+        f"seed 0 (return {row['return_mean']:.0f}, {row['length_mean']:.0f} steps an episode, "
+        "0.20 m)."
+    ) in sentence

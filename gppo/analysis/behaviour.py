@@ -65,3 +65,41 @@ def barely_moving(frames: StudyFrames, threshold: float = STILL_DISTANCE) -> pd.
 def measures_distance(frames: StudyFrames) -> bool:
     """Whether any final evaluation reports a forward distance (a locomotion task)."""
     return bool(frames.final["distance_mean"].astype(float).notna().any())
+
+
+def still_runs(
+    frames: StudyFrames, perturbation: str, threshold: float = STILL_DISTANCE
+) -> pd.DataFrame:
+    """The runs whose policy barely moves under ``perturbation``: one by one, since a cell's
+    mean distance can hide them (two runs that stand and one that walks 14 m average 4.5 m).
+
+    Returns:
+        Columns ``algorithm``, ``label``, ``seed``, ``return_mean``, ``length_mean``,
+        ``distance_mean``, ``of`` (the runs the cell has under ``perturbation``): one row per
+        run whose final evaluation's mean forward distance is below ``threshold`` (NaN
+        distances skipped), in the study's order of algorithms and tasks, then by seed.
+    """
+    columns = ["algorithm", "label", "seed", "return_mean", "length_mean", "distance_mean", "of"]
+    final = frames.final[frames.final["eval_perturbation"] == perturbation]
+    rows = []
+    for algorithm in frames.algorithms:
+        for task in tasks(frames):
+            cell = final[
+                (final["algorithm"] == algorithm)
+                & (final["env"] == task.env)
+                & (final["train_perturbation"] == task.train_perturbation)
+            ].sort_values("seed", kind="stable")
+            distance = cell["distance_mean"].astype(float)
+            for r in cell[distance.notna() & (distance < threshold)].itertuples():
+                rows.append(
+                    {
+                        "algorithm": algorithm,
+                        "label": label(frames, task),
+                        "seed": int(r.seed),
+                        "return_mean": float(r.return_mean),
+                        "length_mean": float(r.length_mean),
+                        "distance_mean": float(r.distance_mean),
+                        "of": len(cell),
+                    }
+                )
+    return pd.DataFrame(rows, columns=columns)

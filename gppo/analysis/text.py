@@ -11,7 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import PurePosixPath
 from typing import Any
 
-from gppo.analysis.behaviour import STILL_DISTANCE, barely_moving, measures_distance
+from gppo.analysis.behaviour import STILL_DISTANCE, barely_moving, measures_distance, still_runs
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
@@ -188,7 +188,13 @@ def standing_still(frames: StudyFrames) -> str:
         return ""
     still = barely_moving(frames)
     limit = f"{STILL_DISTANCE:g} m"
+    runs = _still_runs_sentence(frames, limit)
     if still.empty:
+        if runs:
+            return (
+                "Every cell's policies move on average (no mean forward distance is under "
+                f"{limit}), but not every run's. {runs}"
+            )
         return (
             f"Every policy moves: no mean forward distance is under {limit}, so no return "
             "here is earned by standing still."
@@ -203,6 +209,27 @@ def standing_still(frames: StudyFrames) -> str:
         + ". Their returns are not earned by moving forward: on a task that pays for every step "
         "alive (Walker2d-v5: +1 a step) a policy that stands for its 1000 steps scores about "
         "1000 under any gravity, so read their robustness with the episode lengths beside it."
+        + (f" {runs}" if runs else "")
+    )
+
+
+def _still_runs_sentence(frames: StudyFrames, limit: str) -> str:
+    """The runs that barely move on the reference dynamics, one by one (a cell's mean can
+    hide them); empty when none does."""
+    reference = reference_perturbation(frames)
+    runs = still_runs(frames, reference)
+    if runs.empty:
+        return ""
+    cells = []
+    for (algorithm, task), group in runs.groupby(["algorithm", "label"], sort=False):
+        each = ", ".join(
+            f"seed {r.seed} (return {r.return_mean:.0f}, {r.length_mean:.0f} steps an episode, "
+            f"{r.distance_mean:.2f} m)"
+            for r in group.itertuples()
+        )
+        cells.append(f"{algorithm} on {task}, {len(group)} of {group['of'].iloc[0]} runs: {each}")
+    return (
+        f"Run by run on `{reference}`, these barely move (under {limit}): " + "; ".join(cells) + "."
     )
 
 
