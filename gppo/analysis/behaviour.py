@@ -14,7 +14,7 @@ import math
 import pandas as pd
 
 from gppo.analysis.frames import StudyFrames
-from gppo.analysis.scores import label, tasks
+from gppo.analysis.scores import label, rows_of, tasks
 
 #: Below this mean forward distance (metres, per episode) a policy counts as barely moving.
 #: Walker2d-v5 and Hopper-v5 step 0.008 s (frame skip 4 x 0.002 s), so a 1000-step episode
@@ -84,11 +84,7 @@ def still_runs(
     rows = []
     for algorithm in frames.algorithms:
         for task in tasks(frames):
-            cell = final[
-                (final["algorithm"] == algorithm)
-                & (final["env"] == task.env)
-                & (final["train_perturbation"] == task.train_perturbation)
-            ].sort_values("seed", kind="stable")
+            cell = rows_of(final, algorithm, task).sort_values("seed", kind="stable")
             distance = cell["distance_mean"].astype(float)
             for r in cell[distance.notna() & (distance < threshold)].itertuples():
                 rows.append(

@@ -24,7 +24,7 @@ import pandas as pd
 
 from gppo.analysis import stats
 from gppo.analysis.frames import CELL_KEYS, StudyFrames
-from gppo.analysis.scores import Task, label
+from gppo.analysis.scores import Task, label, rows_of
 from gppo.analysis.settings import Settings
 
 #: Columns of :func:`run_summaries`, one row per run.
@@ -85,16 +85,6 @@ def grid_tasks(frames: StudyFrames) -> list[Task]:
     return [Task(e, p) for e in frames.envs for p in frames.train_perturbations if (e, p) in have]
 
 
-def _of(frame: pd.DataFrame, algorithm: str, task: Task) -> pd.DataFrame:
-    """The rows of one algorithm on one task."""
-    where = (
-        (frame["algorithm"] == algorithm)
-        & (frame["env"] == task.env)
-        & (frame["train_perturbation"] == task.train_perturbation)
-    )
-    return frame[where]
-
-
 def _statistics(s: np.ndarray) -> np.ndarray:
     """``(runs, columns) -> (2, columns)``: the IQM and the mean over runs (:data:`GRID_STATS`)."""
     return np.stack([stats.iqm(s, 0), s.mean(axis=0)])
@@ -135,7 +125,7 @@ def grid_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFrame:
     estimates: dict[tuple[str, Task, str], stats.Estimate] = {}
     for algorithm in frames.algorithms:
         columns = {
-            (algorithm, task, quantity): _of(summaries, algorithm, task)
+            (algorithm, task, quantity): rows_of(summaries, algorithm, task)
             .sort_values("seed", kind="stable")[quantity]
             .to_numpy(float)
             for task in task_list
@@ -152,8 +142,8 @@ def grid_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFrame:
     rows = []
     for algorithm in frames.algorithms:
         for task in task_list:
-            runs = _of(summaries, algorithm, task)
-            points = _of(frames.grid, algorithm, task)["grid_point"].nunique()
+            runs = rows_of(summaries, algorithm, task)
+            points = rows_of(frames.grid, algorithm, task)["grid_point"].nunique()
             worst, count = _most_frequent([str(p) for p in runs["worst_point"]], order)
             row: dict[str, Any] = {
                 "algorithm": algorithm,
@@ -198,7 +188,7 @@ def axis_means(grid: pd.DataFrame, algorithm: str, task: Task, axes: Sequence[st
     """The mean of the points' ``return_mean`` per value (combination) of ``axes``, over the
     algorithm's runs on the task and over the grid's other axes; indexed by the values of
     ``axes``, ascending."""
-    rows = _of(grid, algorithm, task)
+    rows = rows_of(grid, algorithm, task)
     return rows.groupby(list(axes))["return_mean"].mean().astype(float)
 
 

@@ -204,9 +204,6 @@ def findings(data: pd.DataFrame, first: str = "gppo", second: str = "ppo") -> li
         first, second: the algorithms compared (GPPO against its PPO baseline).
     """
 
-    def triple(row: pd.Series, prefix: str) -> tuple[float, float, float]:
-        return float(row[prefix]), float(row[f"{prefix}_low"]), float(row[f"{prefix}_high"])
-
     def shown(t: tuple[float, float, float]) -> str:
         return interval(*t, 0, 0)
 
@@ -217,23 +214,23 @@ def findings(data: pd.DataFrame, first: str = "gppo", second: str = "ppo") -> li
         if first not in rows.index or second not in rows.index:
             continue
         a, b = rows.loc[first], rows.loc[second]
-        theirs = order(triple(a, "paper_iqm"), triple(b, "paper_iqm"))
+        theirs = order(_triple(a, "paper_iqm"), _triple(b, "paper_iqm"))
         parts = [
             f"{env}: the paper has {_phrase(name_a, name_b, theirs)} (final IQM "
-            f"{shown(triple(a, 'paper_iqm'))} vs {shown(triple(b, 'paper_iqm'))})"
+            f"{shown(_triple(a, 'paper_iqm'))} vs {shown(_triple(b, 'paper_iqm'))})"
         ]
         for label, prefix in (
             ("final evaluation", "our_eval_iqm"),
             ("end of training", "our_tail_iqm"),
         ):
-            ours = order(triple(a, prefix), triple(b, prefix))
+            ours = order(_triple(a, prefix), _triple(b, prefix))
             if ours == "none":
                 parts.append(f"ours, {label}: no runs of both")
                 continue
             verdict = _VERDICT.get((theirs, ours), "the paper's order is not resolved")
             parts.append(
-                f"ours, {label}: {_phrase(name_a, name_b, ours)} ({shown(triple(a, prefix))} "
-                f"vs {shown(triple(b, prefix))}), {verdict}"
+                f"ours, {label}: {_phrase(name_a, name_b, ours)} ({shown(_triple(a, prefix))} "
+                f"vs {shown(_triple(b, prefix))}), {verdict}"
             )
         out.append("; ".join(parts) + ".")
     return out

@@ -52,6 +52,16 @@ def label(frames: StudyFrames, task: Task) -> str:
     return task.label(len(frames.train_perturbations) > 1)
 
 
+def rows_of(frame: pd.DataFrame, algorithm: str, task: Task) -> pd.DataFrame:
+    """The rows of ``frame`` (any frame keyed by the cell keys) of one algorithm on one task."""
+    where = (
+        (frame["algorithm"] == algorithm)
+        & (frame["env"] == task.env)
+        & (frame["train_perturbation"] == task.train_perturbation)
+    )
+    return frame[where]
+
+
 def reference_perturbation(frames: StudyFrames) -> str:
     """The evaluation perturbation that scores a run: ``nominal`` if evaluated, else the first."""
     return "nominal" if "nominal" in frames.eval_perturbations else frames.eval_perturbations[0]
