@@ -163,7 +163,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     out.print(plan_table(plan, None))
     out.print(f"{len(plan.runs)} runs in study {spec.name!r}")
     if args.estimate:
-        from gppo.study.estimate import estimate, estimate_summary, estimate_table
+        from gppo.study.estimate import (
+            calibration_copies,
+            estimate,
+            estimate_summary,
+            estimate_table,
+        )
 
         workers = args.workers
         if workers is None and spec.executor.kind == "local":
@@ -176,11 +181,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 f"{speed.eval_steps_per_s:,.0f} evaluation env-steps/s"
             )
 
-        # As many copies at once as workers will train side by side (one per core at most).
-        together = min(workers or 1, os.cpu_count() or 1)
+        together = calibration_copies(workers)
         copies = f", {together} copies at once as {together} workers run" if together > 1 else ""
         err.print(f"calibrating: a short training run per algorithm and environment{copies} ...")
-        est = estimate(plan, workers, calibrated, together=together)
+        est = estimate(plan, workers, calibrated)
         out.print(estimate_table(est))
         for line in estimate_summary(est):
             out.print(line)

@@ -75,6 +75,10 @@ class RunPlan:
         """The env of each evaluation variant, in the plan's order."""
         return [self.env.with_perturbation(p) for p in self.evaluation.perturbations]
 
+    def grid_envs(self) -> list[EnvSpec]:
+        """The env of each evaluation grid point, in the plan's order (none without a grid)."""
+        return [self.env.with_perturbation(p) for p in self.evaluation.grid]
+
     def check(self) -> None:
         """Refuse, before anything is trained or written, an unknown env id or algorithm, a bad
         hyperparameter, or a perturbation the env cannot take.
@@ -210,6 +214,5 @@ def execute(
         engine_checkpointing,
     )
     evaluations = _evaluate_all(plan, result.agent, plan.evaluation.episodes, eval_envs)
-    grid_envs = [plan.env.with_perturbation(p) for p in plan.evaluation.grid]
-    grid = _evaluate_all(plan, result.agent, plan.evaluation.grid_episodes, grid_envs)
+    grid = _evaluate_all(plan, result.agent, plan.evaluation.grid_episodes, plan.grid_envs())
     return RunOutput(plan, config, result, evaluations, grid)

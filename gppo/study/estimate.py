@@ -29,6 +29,7 @@ from __future__ import annotations
 import heapq
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -171,6 +172,12 @@ def _calibrate_after_barrier(run: RunSpec, steps: int) -> Throughput:
     return calibrate(run, steps)
 
 
+def calibration_copies(workers: int | None) -> int:
+    """How many copies of a setup to calibrate at once: as many as workers will train side by
+    side, at most one per core (1 when the workers are not known, as on a Ray cluster)."""
+    return min(workers or 1, os.cpu_count() or 1)
+
+
 def calibrate_together(run: RunSpec, copies: int, steps: int = CALIBRATION_STEPS) -> Throughput:
     """``copies`` calibrations of ``run`` at once, each in its own process, started together:
     what a cell costs when that many workers train side by side, sharing the memory bandwidth
@@ -231,10 +238,12 @@ def estimate(
     workers: int | None,
     on_calibrated: Callable[[RunSpec, Throughput], None] | None = None,
     steps: int = CALIBRATION_STEPS,
-    together: int = 1,
+    together: int | None = None,
 ) -> StudyEstimate:
     """Calibrate each distinct training setup of ``plan`` once (``together`` copies at once,
-    :func:`calibrate_together`), then cost every cell."""
+    :func:`calibrate_together`; default :func:`calibration_copies` of ``workers``), then cost
+    every cell."""
+    together = calibration_copies(workers) if together is None else together
     speeds: dict[str, Throughput] = {}
     for run in plan.runs:
         key = calibration_key(run)

@@ -200,6 +200,11 @@ def expand(spec: StudySpec) -> Plan:
     budgets = {env.id: env.budget for env in spec.environments}  # validated by Budget itself
     grid = spec.evaluate_grid
     points = tuple(text for text, _ in grid.points()) if grid is not None else ()
+    # Per env: its grid points and episodes per point, or none when no grid covers it.
+    grids = {
+        env.id: (points, grid.episodes) if grid is not None and grid.covers(env.id) else ((), 0)
+        for env in spec.environments
+    }
     runs = tuple(
         RunSpec(
             algorithm=name,
@@ -212,8 +217,8 @@ def expand(spec: StudySpec) -> Plan:
             seed=seed,
             budget_amount=budgets[env_id].amount,
             budget_unit=budgets[env_id].unit,
-            eval_grid=points if grid is not None and grid.covers(env_id) else (),
-            grid_episodes=grid.episodes if grid is not None and grid.covers(env_id) else 0,
+            eval_grid=grids[env_id][0],
+            grid_episodes=grids[env_id][1],
         )
         for seed in spec.seeds
         for name, config, env_id, num_envs in cells

@@ -460,12 +460,19 @@ class StudySpec(Section):
         env_ids = [env.id for env in self.environments]
         for i, algorithm in enumerate(self.algorithms):
             for env_id in algorithm.env_overrides:
-                if env_id not in env_ids:
-                    raise FieldError(
-                        f"{env_id!r} is not one of the study's environments ({', '.join(env_ids)})",
-                        ("algorithms", i, "env_overrides", env_id),
-                    )
+                _check_listed(env_id, env_ids, ("algorithms", i, "env_overrides", env_id))
+        grid = self.evaluate_grid
+        listed = grid.environments if grid is not None and grid.environments else ()
+        for k, env_id in enumerate(listed):
+            _check_listed(env_id, env_ids, ("evaluate_grid", "environments", k))
         for i, env_id in enumerate(env_ids):
+            # Every scale of a grid that covers the env, alone: a combination of scales the
+            # env takes one by one is one it takes.
+            grid_scales: list[tuple[Loc, str]] = [
+                (("evaluate_grid", axis, j), str(scaled({axis: value})))
+                for axis, values in (grid.axes.items() if grid and grid.covers(env_id) else ())
+                for j, value in enumerate(values)
+            ]
             _check_env_takes(
                 env_id,
                 ("environments", i, "id"),
@@ -473,10 +480,9 @@ class StudySpec(Section):
                     (("perturbations", g, j), text)
                     for g in ("train", "evaluate")
                     for j, text in enumerate(getattr(self.perturbations, g))
-                ],
+                ]
+                + grid_scales,
             )
-        if self.evaluate_grid is not None:
-            self._check_grid(self.evaluate_grid, env_ids)
         if self.tuning is not None:
             tuning = self.tuning
             try:
@@ -490,28 +496,6 @@ class StudySpec(Section):
                 + [(("tuning", "evaluate", j), text) for j, text in enumerate(tuning.evaluate)],
             )
         return self
-
-    @staticmethod
-    def _check_grid(grid: GridSpec, env_ids: list[str]) -> None:
-        """Every grid environment is one of the study's, and takes every scale of the grid
-        (a combination of scales each env takes alone is one it takes)."""
-        for k, env_id in enumerate(grid.environments or ()):
-            if env_id not in env_ids:
-                raise FieldError(
-                    f"{env_id!r} is not one of the study's environments ({', '.join(env_ids)})",
-                    ("evaluate_grid", "environments", k),
-                )
-        for i, env_id in enumerate(env_ids):
-            if grid.covers(env_id):
-                _check_env_takes(
-                    env_id,
-                    ("environments", i, "id"),
-                    [
-                        (("evaluate_grid", axis, j), str(scaled({axis: value})))
-                        for axis, values in grid.axes.items()
-                        for j, value in enumerate(values)
-                    ],
-                )
 
     def tuning_base(self) -> dict[str, Any]:
         """The overrides tuning trials start from: the study's own for the tuned algorithm and
@@ -529,6 +513,14 @@ class StudySpec(Section):
         if self.tracking is not None:
             return self.tracking
         return f"sqlite:///{(self.output / 'mlflow.db').resolve().as_posix()}"
+
+
+def _check_listed(env_id: str, env_ids: list[str], where: Loc) -> None:
+    """Refuse, at ``where``, an env id that is not one of the study's environments."""
+    if env_id not in env_ids:
+        raise FieldError(
+            f"{env_id!r} is not one of the study's environments ({', '.join(env_ids)})", where
+        )
 
 
 def _check_env_takes(env_id: str, where: Loc, perturbations: list[tuple[Loc, str]]) -> None:
