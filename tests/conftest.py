@@ -44,8 +44,11 @@ _TINY_NUM_ENVS: dict[str, int] = {"ppo": 2, "ddpg": 1, "gppo": 2}
 _TINY_STEPS = 600
 
 #: Seconds after which one test fails rather than hanging the suite (an evaluation or training
-#: loop that never meets its stopping condition would otherwise block CI forever).
-_TEST_TIMEOUT_S = 60
+#: loop that never meets its stopping condition would otherwise block CI forever). A guard
+#: against hangs, not a speed check: generous, because the same test takes 2-3 times longer on
+#: a 2-core machine without AMX than on one with it, and longer again when the machine is busy
+#: (a 60 s limit failed end-to-end tests that took 60-65 s on such a machine).
+_TEST_TIMEOUT_S = 300
 
 #: ``(algorithm, seed, budget) -> (config, result, progress reports)``.
 TinyTrain = Callable[[str, int, Budget], tuple[Any, TrainResult, list[Progress]]]

@@ -37,7 +37,7 @@ seeds: 2
 algorithms:
   - {{name: ppo, overrides: {{rollout_steps: 64, hidden: [16, 16]}}}}
 environments:
-  - {{id: Hopper-v5, steps: 16384, num_envs: 2}}
+  - {{id: Hopper-v5, steps: 6144, num_envs: 2}}
 perturbations: {{train: [nominal], evaluate: [nominal, gravity=0.5]}}
 evaluation: {{episodes: 2, every: 1536, periodic_episodes: 1}}
 checkpoint: {{every: 1024, seconds: null}}

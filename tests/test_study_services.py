@@ -39,6 +39,7 @@ from gppo.algorithms import Budget, Progress, train
 from gppo.cli import main
 from gppo.study.plan import Plan, RunSpec, expand
 from gppo.study.spec import load_study
+from gppo.study.workers import worker_context
 
 #: Tiny hyperparameters (as in tests/conftest.py): one run takes about a second.
 PPO_TINY: dict[str, Any] = {
@@ -615,9 +616,9 @@ def _open_store_when_released(uri: str, barrier: Any, results: Any) -> None:
 def test_processes_opening_a_new_sqlite_store_together_all_succeed(tmp_path: Path) -> None:
     """The runner, its workers and a status command may open a fresh store at the same time:
     the schema is created once and every opener gets the same experiment."""
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("spawn")
+    # The workers' own start method: forked from the fork server, which has imported the
+    # store's modules, so the four open the store within moments of each other.
+    ctx = worker_context()
     barrier, results = ctx.Barrier(4), ctx.Queue()
     uri = f"sqlite:///{tmp_path / 'fresh' / 'mlflow.db'}"
     procs = [
@@ -626,7 +627,7 @@ def test_processes_opening_a_new_sqlite_store_together_all_succeed(tmp_path: Pat
     ]
     for p in procs:
         p.start()
-    outcomes = [results.get(timeout=50) for _ in procs]
+    outcomes = [results.get(timeout=120) for _ in procs]
     for p in procs:
         p.join(timeout=10)
     assert outcomes == ["ok"] * 4

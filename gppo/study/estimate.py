@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import heapq
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -44,6 +43,7 @@ from gppo.algorithms import Budget, train
 from gppo.algorithms.progress import Progress
 from gppo.evaluation import evaluate
 from gppo.study.plan import Plan, RunSpec, canonical_json
+from gppo.study.workers import worker_context
 
 #: Env steps of a calibration run, at least (GPPO's and PPO's default rollouts are 2,288 and
 #: 2,048 steps: two iterations fit, so an update is always measured).
@@ -185,7 +185,7 @@ def calibrate_together(run: RunSpec, copies: int, steps: int = CALIBRATION_STEPS
     10% slower beside a copy of itself and GPPO 1% slower.) The rates are the copies' means."""
     if copies <= 1:
         return calibrate(run, steps)
-    context = multiprocessing.get_context("spawn")
+    context = worker_context()
     barrier = context.Barrier(copies)
     with ProcessPoolExecutor(copies, context, _start_together, (barrier,)) as pool:
         speeds = list(pool.map(_calibrate_after_barrier, [run] * copies, [steps] * copies))

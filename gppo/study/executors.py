@@ -21,7 +21,7 @@ from gppo.study.cell import RunOutcome, execute_run
 from gppo.study.plan import RunSpec
 from gppo.study.session import TrackingContext
 from gppo.study.spec import StudySpec
-from gppo.study.workers import run_in_workers, worker_queue
+from gppo.study.workers import run_in_workers, start_server, worker_queue
 
 #: The install that brings Ray, as the README gives it.
 RAY_INSTALL = "pip install -c constraints.txt -e .[ray]"
@@ -42,6 +42,10 @@ EventSink = Callable[[Event], None]
 
 
 class Executor(Protocol):
+    def prepare(self) -> None:
+        """Start, in the background, what the runs will need (called once the study has been
+        checked, before the runner opens its tracking store)."""
+
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
     ) -> list[RunOutcome]: ...
@@ -63,6 +67,9 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers or os.cpu_count() or 1
+
+    def prepare(self) -> None:
+        start_server()
 
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink
@@ -143,6 +150,9 @@ class RayExecutor:
                 self.options[key] = requested.pop(key)
         if requested:
             self.options["resources"] = requested
+
+    def prepare(self) -> None:
+        """Nothing: the cluster is already running, and Ray connects when the runs start."""
 
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink

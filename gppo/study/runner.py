@@ -114,6 +114,7 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     """
     result = StudyResult()
     check_study(spec)
+    executor.prepare()
     states = state_policy(spec)
     parent = ParentRun(role_filter("study"), study_tags, spec.name)
     with study_session(

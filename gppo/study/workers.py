@@ -1,11 +1,13 @@
-"""The worker pool: calls run in spawned processes, their events streamed back to the parent.
+"""The worker pool: calls run in worker processes, their events streamed back to the parent.
 
 The study runner's local executor (one call per cell) and the tuner (one long-lived call per
-worker) both run their work here. Each worker is a fresh spawned process (no state leaks in)
-that dies with its parent on Linux; what it sends to :func:`worker_queue` reaches the parent's
-``events`` as it happens; an interrupt (Ctrl-C, or any exception in the parent) stops the pool
-so that every worker can record its run as KILLED (:func:`interrupt_pool`).
-"""
+worker) both run their work here. Each worker is a fresh process (no state leaks in from the
+parent or from another worker), forked from a fork server that has imported what the workers
+run, so that a worker starts in a fraction of a second where a spawned one spent seconds of
+CPU importing torch and MLflow (:func:`worker_context`). It dies with its parent on Linux;
+what it sends to :func:`worker_queue` reaches the parent's ``events`` as it happens; an
+interrupt (Ctrl-C, or any exception in the parent) stops the pool so that every worker can
+record its run as KILLED (:func:`interrupt_pool`)."""
 
 from __future__ import annotations
 
@@ -23,17 +25,64 @@ T = TypeVar("T")
 
 _updates: Any = None  # the worker's end of the parent's event queue (set by init_worker)
 
+#: What the fork server imports once, before it forks any worker: first the module that ties
+#: the server's life to its parent's (:mod:`gppo.fork_server`), then the modules whose
+#: functions run in workers (cells, tuning trials, calibrations), and two that those import
+#: lazily on first use and that cost seconds each: torch's compiler stack (the first
+#: optimiser) and MLflow's SQL store (the first sqlite tracking store).
+WORKER_MODULES = (
+    "gppo.fork_server",
+    "gppo.study.executors",
+    "gppo.study.tuning.runner",
+    "gppo.study.estimate",
+    "torch._dynamo",
+    "mlflow.store.tracking.sqlalchemy_store",
+)
 
-def init_worker(updates: Any) -> None:
-    """Worker initializer: keep the event queue; on Linux, die with the parent.
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The start method of every worker pool: a fork server where the platform has one.
+
+    The server is a fresh process of its own (not a fork of the parent, whose threads and
+    torch state a fork would copy), started on first use and kept for the parent's lifetime;
+    it imports :data:`WORKER_MODULES` once and forks each worker from that clean state. Where
+    there is no fork server (Windows), workers are spawned and each imports them itself.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_MODULES))
+    return context
+
+
+def start_server() -> None:
+    """Start the fork server now, so that its imports (seconds of CPU) overlap with what the
+    parent does before its first pool (opening the tracking store, planning). Without a fork
+    server this does nothing."""
+    if worker_context().get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
+def init_worker(updates: Any, environ: dict[str, str] | None = None) -> None:
+    """Worker initializer: keep the event queue, take the parent's environment as it is now;
+    on Linux, die with the parent.
 
     The queue comes through the initializer because a multiprocessing queue can only be handed
     to a process as it starts (no Manager process that a ``kill -9`` would orphan). Asking the
     kernel to SIGKILL the worker when its parent dies means a killed runner leaves no worker
     training an orphaned run: the run stays RUNNING and the next runner reruns it as stale.
+
+    A forked worker inherits the fork server's environment, which is the parent's as it was
+    when the server started; ``environ`` brings the parent's as it is when the pool starts, as
+    a spawned worker would have it (MLflow and Optuna read their settings from it when used).
     """
     global _updates
     _updates = updates
+    if environ is not None:
+        os.environ.clear()
+        os.environ.update(environ)
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -79,7 +128,7 @@ def run_in_workers(
     events: Callable[[Any], None],
     on_done: Callable[[int, Future[T]], None],
 ) -> None:
-    """Run each ``(function, args)`` of ``calls`` in a pool of ``workers`` spawned processes.
+    """Run each ``(function, args)`` of ``calls`` in a pool of ``workers`` processes.
 
     ``events`` hears, in this process, what the workers put on :func:`worker_queue`;
     ``on_done(index, future)`` hears each call end, in the order they end (``future.result()``
@@ -87,10 +136,10 @@ def run_in_workers(
     Returns once every call has ended and every event has been heard; on any exception
     (Ctrl-C included) the pool is interrupted and the exception propagates.
     """
-    ctx = multiprocessing.get_context("spawn")
+    ctx = worker_context()
     updates = ctx.Queue()
     pool = ProcessPoolExecutor(
-        workers, mp_context=ctx, initializer=init_worker, initargs=(updates,)
+        workers, mp_context=ctx, initializer=init_worker, initargs=(updates, dict(os.environ))
     )
     index = {pool.submit(fn, *args): i for i, (fn, args) in enumerate(calls)}
     pending = set(index)

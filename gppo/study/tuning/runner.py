@@ -40,7 +40,7 @@ from gppo.study.tuning.search import (
     used_trials,
 )
 from gppo.study.tuning.trial import EventSink, run_trial
-from gppo.study.workers import run_in_workers, worker_queue
+from gppo.study.workers import run_in_workers, start_server, worker_queue
 
 log = logging.getLogger(__name__)
 
@@ -217,6 +217,8 @@ def run_tuning(
     """
     sink = events or (lambda event: None)
     check_tuning(job)
+    if workers > 1:
+        start_server()  # its imports overlap with opening the stores
     opened: list[optuna.Study] = []
 
     def open_search() -> None:  # under the lock: the start trials are enqueued once
