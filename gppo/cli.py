@@ -294,7 +294,6 @@ class PlainProgress:
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.live import Live
 
-    from gppo.study.answer import answer_study
     from gppo.study.executors import make_executor
     from gppo.study.progress import every
     from gppo.study.runner import check_study, run_study, statuses
@@ -302,6 +301,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec, plan = _load(args.study)
     executor = make_executor(spec, args.workers)
     check_study(spec)
+    executor.prepare()  # started now, its imports overlap with this process's own below
+    from gppo.study.answer import answer_study  # statistics: seconds to import
+
     todo = [
         r.name
         for r, s in zip(plan.runs, statuses(spec, plan).values(), strict=True)

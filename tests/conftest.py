@@ -71,23 +71,54 @@ def pytest_configure(config: pytest.Config) -> None:
         raise pytest.UsageError(_TIMEOUT_MISSING.format(python=sys.executable))
 
 
-#: Test modules that each start a Ray cluster: never run at the same time as each other when
-#: the suite runs on several pytest-xdist workers (ports and Ray's shared temp folder).
-_CLUSTER_MODULES = ("test_study_services", "test_ray_node_failure")
+#: The fixtures that start a Ray cluster (tests/test_study_services.py's head, and
+#: tests/test_ray_node_failure.py's head and nodes): the tests that use them never run at the
+#: same time as each other when the suite runs on several pytest-xdist workers (Ray's ports
+#: and its shared temp folder).
+_CLUSTER_FIXTURES = ("ray_head", "cluster")
+
+#: Fixture scopes wider than one test, whose value a module's tests share.
+_SHARED_SCOPES = ("class", "module", "package")
+
+
+def _uses_a_shared_fixture(item: pytest.Item) -> bool:
+    """Whether the test needs a fixture built once for several tests (a real study, a server).
+
+    Reads pytest's fixture closure of the test, an attribute pytest has kept stable for years
+    but does not document; where it is missing, the answer is yes (the safe side: the module's
+    tests are kept together)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return True
+    return any(
+        definition.scope in _SHARED_SCOPES
+        for definitions in info.name2fixturedefs.values()
+        for definition in definitions
+    )
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Give every test a timeout (pytest-timeout, from the ``test`` dependency group), and an
-    ``xdist_group``: its module's name, so that ``pytest -n N --dist loadgroup`` (nox's
-    ``tests`` session) keeps each module on one worker, its module-scoped fixtures (a real
-    study, a server) built once; the modules that start a cluster share one group."""
+    """Give every test a timeout (pytest-timeout, from the ``test`` dependency group), and put
+    the tests in the order and groups that ``pytest -n N --dist loadgroup`` (nox's ``tests``
+    session) spreads best over its workers.
+
+    - The tests that use a Ray cluster share one ``xdist_group``, which keeps them on one
+      worker, one after the other. Any other test that uses a fixture shared by its module's
+      tests gets the group of its module, which keeps those tests on one worker and the
+      fixture built once. Every other test goes wherever a worker is free.
+    - Tests marked ``slow`` (the end-to-end runs, tens of seconds each) come first, so that
+      the suite does not end with one worker still on a long test while the others are idle.
+    """
     for item in items:
         if item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(_TEST_TIMEOUT_S))
         if item.get_closest_marker("xdist_group") is None:
             module = item.module.__name__.rpartition(".")[2] if item.module else item.nodeid
-            group = "cluster" if module in _CLUSTER_MODULES else module
-            item.add_marker(pytest.mark.xdist_group(group))
+            if set(_CLUSTER_FIXTURES) & set(getattr(item, "fixturenames", ())):
+                item.add_marker(pytest.mark.xdist_group("cluster"))
+            elif _uses_a_shared_fixture(item):
+                item.add_marker(pytest.mark.xdist_group(module))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: slow first
 
 
 @pytest.fixture(scope="session")

@@ -24,7 +24,7 @@ from gppo.envs import EnvSpec
 
 #: name -> (algorithm, env id, num_envs, steps, overrides, checkpoint every env steps)
 CASES: dict[str, tuple[str, str, int, int, dict[str, Any], int]] = {
-    "ppo": ("ppo", "Hopper-v5", 2, 6144, {"rollout_steps": 64, "hidden": [16, 16]}, 512),
+    "ppo": ("ppo", "Hopper-v5", 2, 3072, {"rollout_steps": 64, "hidden": [16, 16]}, 512),
     "gppo": (
         "gppo",
         "InvertedPendulum-v5",

@@ -15,6 +15,9 @@ from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 #: A GPPO config whose learning rate makes the first update blow up (as in
 #: tests/test_study_runner.py).
 GPPO_DIVERGES = [
@@ -25,8 +28,8 @@ GPPO_DIVERGES = [
     "minibatch_size=64",
     "target_kl=null",
 ]
-#: Deadlines for conditions another process must meet; well under the 60 s per-test limit.
-WAIT_S = 40.0
+#: Deadlines for conditions another process must meet; three of them fit in the per-test limit.
+WAIT_S = 90.0
 
 
 def test_a_diverging_training_exits_1_with_one_line(

@@ -25,6 +25,9 @@ from gppo.study.estimate import (
 from gppo.study.plan import expand
 from gppo.study.spec import load_study
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 STUDY = """
 name: est
 seeds: 2

@@ -28,6 +28,9 @@ from gppo.evaluation import evaluate
 from gppo.run_core import EVAL_SEED_OFFSET
 from gppo.study.tracking import metric_key
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 POINTS = (
     "nominal",
     "friction=2",

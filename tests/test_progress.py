@@ -16,6 +16,9 @@ import pytest
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 STUDY = """\
 name: progress
 output: {output}

@@ -48,6 +48,9 @@ from test_study_services import (
     write_study,
 )
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 #: The custom resource that only the worker nodes offer (one cell at a time each).
 CELL_NODE = "cell_node"
 #: Ports for each node's worker processes (one cell, and the workers that replace dead ones).
@@ -56,6 +59,9 @@ NODE_WORKER_PORTS = 8
 #: node died (Ray's detection of the dead node, a new worker process importing torch and MLflow,
 #: and the rest of the training); both well inside the test's timeout.
 FIRST_STATE_S, FINISH_S = 180.0, 240.0
+#: The cell's budget: its first state is saved at 1024 steps, so the node dies with most of it
+#: still to train.
+STEPS = 6144
 #: The GCS declares a silent node dead after this many missed health checks of this period.
 HEALTH_CHECK = {"RAY_health_check_period_ms": "1000", "RAY_health_check_failure_threshold": "5"}
 
@@ -160,9 +166,9 @@ def test_a_cell_whose_node_dies_is_retried_and_resumes_from_its_state(
         output=str(tmp_path / "out"),
         seeds=1,
         algorithms=[{"name": "ppo", "overrides": {"rollout_steps": 64, "hidden": [16, 16]}}],
-        environments=[{"id": "Hopper-v5", "steps": 16384, "num_envs": 2}],
+        environments=[{"id": "Hopper-v5", "steps": STEPS, "num_envs": 2}],
         perturbations={"train": ["nominal"], "evaluate": ["nominal"]},
-        evaluation={"episodes": 2, "every": 4096, "periodic_episodes": 1},
+        evaluation={"episodes": 2, "every": 2048, "periodic_episodes": 1},
         checkpoint={"every": 1024, "seconds": None},
         executor={"kind": "ray", "address": cluster.address, "resources": {CELL_NODE: 1}},
     )
@@ -185,7 +191,7 @@ def test_a_cell_whose_node_dies_is_retried_and_resumes_from_its_state(
         marker = _marker(states)
         assert marker is not None
         saved_at = int(str(marker["env_steps"]))
-        assert 0 < saved_at < 16384, marker
+        assert 0 < saved_at < STEPS, marker
         cluster.add_node("ray node 2")
         runner.wait(FINISH_S)
     except BaseException:
@@ -207,7 +213,7 @@ def test_a_cell_whose_node_dies_is_retried_and_resumes_from_its_state(
     resumed = [line for line in run_log.read_text().splitlines() if "resumes at env step" in line]
     assert len(resumed) == 1, run_log.read_text()
     assert int(resumed[0].rpartition(" ")[2]) >= saved_at, resumed  # not from zero
-    assert cell.data.metrics["train/env_steps"] == 16384
+    assert cell.data.metrics["train/env_steps"] == STEPS
     # Every training episode once: as many points as episodes, none logged twice.
     returns = client.get_metric_history(cell.info.run_id, "train/episode_return")
     assert len(returns) == cell.data.metrics["train/total_episodes"]

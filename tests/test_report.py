@@ -16,6 +16,9 @@ from gppo.cli import main
 from gppo.study.plan import expand
 from gppo.study.spec import load_study
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 ENVS = ("InvertedPendulum-v5", "Walker2d-v5")
 EVALUATE = ("nominal", "gravity=0.5", "gravity=moon", "mass=1.2")
 MISSING = "ppo/Walker2d-v5/nominal/seed=1"

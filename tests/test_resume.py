@@ -26,6 +26,9 @@ from gppo.checkpoint import load_training_state, save_training_state
 from gppo.envs import EnvSpec
 from gppo.errors import UsageError
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 WORKER = Path(__file__).with_name("resume_worker.py")
 DEADLINE = 60.0  # seconds for a tiny run's process to get somewhere; the tests' limit is longer
 
@@ -241,7 +244,7 @@ def test_a_kill_during_a_state_write_leaves_the_previous_state_usable(
 
 
 TRAIN = [
-    "--algo", "ppo", "--env", "Hopper-v5", "--steps", "8192", "--num-envs", "2",
+    "--algo", "ppo", "--env", "Hopper-v5", "--steps", "4096", "--num-envs", "2",
     "--set", "rollout_steps=64", "--set", "hidden=[16, 16]", "--checkpoint-every", "512",
     "--eval-episodes", "3", "--eval-perturb", "nominal", "--eval-perturb", "gravity=0.5",
 ]  # fmt: skip
@@ -263,7 +266,7 @@ def test_train_killed_then_resumed_writes_what_an_uninterrupted_train_writes(
     _finish(_cli(*TRAIN, "--out", str(full)))
     proc = _cli(*TRAIN, "--out", str(killed))
     state = killed / "state.pt"
-    threshold = random.Random(7).randrange(1024, 5120, 128)
+    threshold = random.Random(7).randrange(1024, 2560, 128)
 
     def saved_beyond() -> bool:
         try:

@@ -13,7 +13,12 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import pytest
+
 from gppo.cli import main
+
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "reports" / "paper-cpu"

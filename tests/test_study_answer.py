@@ -16,6 +16,9 @@ from mlflow.tracking import MlflowClient
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 PPO = "{rollout_steps: 64, minibatch_size: 64, epochs: 2, hidden: [16, 16]}"
 GPPO = "{rollout_steps: 64, minibatch_size: 64, epochs: 2, num_inducing: 8, num_sigma_points: 2}"
 VARIANTS = {"nominal": "nominal", "gravity=0.5": "gravity:0.5"}  # as evaluated, as logged

@@ -23,6 +23,9 @@ from mlflow.tracking import MlflowClient
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 #: Metrics that measure wall time, which no resumed run reproduces.
 TIMED = ("sps", "time/", "system/")
 

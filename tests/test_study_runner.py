@@ -16,6 +16,9 @@ from processes import kill_group, start_cli, wait_until
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 PPO = "{rollout_steps: 64, hidden: [16, 16]}"
 DDPG = "{start_steps: 100, update_after: 50, batch_size: 16, hidden: [16, 16]}"
 GPPO_DIVERGES = (

@@ -41,6 +41,9 @@ from gppo.study.plan import Plan, RunSpec, expand
 from gppo.study.spec import load_study
 from gppo.study.workers import worker_context
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 #: Tiny hyperparameters (as in tests/conftest.py): one run takes about a second.
 PPO_TINY: dict[str, Any] = {
     "rollout_steps": 64,
@@ -377,8 +380,9 @@ def test_a_study_tracked_by_an_mlflow_server(
 
 #: Runs ``gppo-study`` with every run's MetricBuffer flushing after 3 metrics instead of 900, so
 #: that four workers hit the one sqlite file with dozens of small writes at once, not one each.
-#: The patch reaches the workers because multiprocessing's spawn start method imports the
-#: parent's main script in each child (as ``__mp_main__``) before it unpickles the task. Each
+#: The patch reaches the workers because each worker, forked from the fork server (or spawned
+#: where there is none), imports the parent's main script (as ``__mp_main__``) before it
+#: unpickles the task. Each
 #: flush appends a line to FLUSH_LOG, so the test can tell the patch took effect.
 #:
 #: The runs write at the same time by construction, not by luck of the scheduler: each run's
@@ -481,7 +485,7 @@ def four_worker_study(tmp_path_factory: pytest.TempPathFactory) -> FourWorkerStu
         env=env,
         capture_output=True,
         text=True,
-        # 4 spawned workers training at once on however many cores there are; well inside
+        # 4 workers training at once on however many cores there are; well inside
         # FOUR_WORKERS_TIMEOUT_S, so that its output shows when it runs over.
         timeout=FOUR_WORKERS_TIMEOUT_S - 90,
     )

@@ -40,7 +40,7 @@ executor: {{kind: local, workers: 2}}
 
 @pytest.fixture(autouse=True)
 def _sample_often(monkeypatch: pytest.MonkeyPatch) -> None:
-    # MLflow's own setting, read by the monitor in each worker (spawned with this environment):
+    # MLflow's own setting, read by the monitor in each worker (started with this environment):
     # a sample every 50 ms, so that a run of a second has several.
     monkeypatch.setenv("MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL", "0.05")
 

@@ -20,6 +20,9 @@ from gppo.study.spec import load_study
 from gppo.study.tuning.job import tuning_job
 from gppo.study.tuning.search import open_study, score
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 BASE = """\
 name: tune
 output: {out}

@@ -19,6 +19,9 @@ from gppo.study.spec import load_study
 from gppo.study.tuning.job import tuning_job
 from gppo.study.tuning.search import open_study
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 BASE = """\
 name: tune
 output: {out}
@@ -118,8 +121,8 @@ def test_four_workers_on_a_journal_keep_the_trial_count_and_lose_no_trial(
     assert not list((out / "optuna.journal.heartbeats").glob("*"))  # finished: beats gone
 
 
-#: Seconds the tuner has to finish 2 trials and start 4 more with 4 workers (spawned on a
-#: 2-core machine, each importing torch), and the test's limit, which then tunes two more:
+#: Seconds the tuner has to finish 2 trials and start 4 more with 4 workers (on a 2-core
+#: machine), and the test's limit, which then tunes two more:
 #: generous on purpose.
 RESUME_WAIT_S, RESUME_TIMEOUT_S = 180, 360
 

@@ -13,9 +13,12 @@ from mlflow.tracking import MlflowClient
 
 from gppo.cli import main
 
+#: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
+pytestmark = pytest.mark.slow
+
 #: ``gppo-study`` whose workers kill themselves before the run of seed 1 starts. The patch
-#: reaches the workers because multiprocessing's spawn start method imports the parent's main
-#: script in each child (as ``__mp_main__``) before it unpickles the task.
+#: reaches the workers because each worker, forked from the fork server (or spawned where there
+#: is none), imports the parent's main script (as ``__mp_main__``) before it unpickles the task.
 CRASHING_RUNNER = """\
 import os
 import signal
