@@ -301,9 +301,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec, plan = _load(args.study)
     executor = make_executor(spec, args.workers)
     check_study(spec)
-    executor.prepare()  # started now, its imports overlap with this process's own below
-    from gppo.study.answer import answer_study  # statistics: seconds to import
-
     todo = [
         r.name
         for r, s in zip(plan.runs, statuses(spec, plan).values(), strict=True)
@@ -334,6 +331,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     for outcome in result.failed:
         out.print(f"  {outcome.status}: {outcome.name}: {outcome.error}")
+    from gppo.study.answer import answer_study  # the statistics: seconds to import
+
     answered = answer_study(spec, plan)
     if answered is not None:
         out.print(answered)

@@ -16,11 +16,6 @@ imports torch: the server is to be tied to its parent before it spends seconds i
 
 from __future__ import annotations
 
-import signal
-import sys
+from gppo.parent_death import die_with_parent
 
-if sys.platform.startswith("linux"):
-    import ctypes
-
-    _PR_SET_PDEATHSIG = 1
-    ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+die_with_parent()

@@ -15,11 +15,12 @@ import multiprocessing
 import os
 import queue
 import signal
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
+
+from gppo.parent_death import die_with_parent
 
 T = TypeVar("T")
 
@@ -83,11 +84,7 @@ def init_worker(updates: Any, environ: dict[str, str] | None = None) -> None:
     if environ is not None:
         os.environ.clear()
         os.environ.update(environ)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        pr_set_pdeathsig = 1
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
+    die_with_parent()
 
 
 def worker_queue() -> Any:
