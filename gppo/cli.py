@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 import yaml
 from rich.console import Console
 
+from gppo import arithmetic
 from gppo.algorithms import ALGORITHMS, Budget, Checkpointing, Progress, get_algorithm
 from gppo.envs import EnvSpec, parse_perturbation
 from gppo.errors import NumericalError, UsageError
@@ -73,7 +74,7 @@ class ProgressPrinter:
 #: The ``train`` options a resumed run takes from the run it continues (``train_args.json``).
 TRAIN_ARGS = (
     "algo", "env", "seed", "steps", "episodes", "perturb", "eval_perturb", "eval_episodes",
-    "stochastic", "num_envs", "set", "out", "checkpoint_every",
+    "stochastic", "num_envs", "set", "out", "checkpoint_every", "arithmetic",
 )  # fmt: skip
 
 
@@ -96,12 +97,14 @@ def _train_args(args: argparse.Namespace) -> argparse.Namespace:
     saved = RunFolder(Path(args.resume)).read_options(f"--resume {args.resume}")
     resumed = argparse.Namespace(**vars(args))
     for name in TRAIN_ARGS:
-        setattr(resumed, name, saved[name])
+        # A run saved before the arithmetic was recorded computed natively.
+        setattr(resumed, name, saved.get(name, "native") if name == "arithmetic" else saved[name])
     return resumed
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     args = _train_args(args)
+    arithmetic.enter(args.arithmetic, args.may_restart)
     entry = get_algorithm(args.algo)
     budget = (
         Budget(args.steps, "steps") if args.steps is not None else Budget(args.episodes, "episodes")
@@ -120,6 +123,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         _parse_overrides(args.set or []),
         args.device,
         args.threads,
+        args.arithmetic,
     )
     plan.check()  # everything, before training or writing anything
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
@@ -160,6 +164,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from gppo.study.plan import plan_table
 
     spec, plan = _load(args.study)
+    if args.estimate:  # the calibration computes as the study's runs will
+        arithmetic.enter(spec.arithmetic, args.may_restart)
     out.print(plan_table(plan, None))
     out.print(f"{len(plan.runs)} runs in study {spec.name!r}")
     if args.estimate:
@@ -299,6 +305,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from gppo.study.runner import check_study, run_study, statuses
 
     spec, plan = _load(args.study)
+    arithmetic.enter(spec.arithmetic, args.may_restart)
     executor = make_executor(spec, args.workers)
     check_study(spec)
     todo = [
@@ -365,6 +372,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # one line per trial is ours
     spec = load_study(args.study)
+    arithmetic.enter(spec.arithmetic, args.may_restart)
     job = tuning_job(spec, args.storage, args.workers)
     check_tuning(job, Path(args.export) if args.export else None)
     t = job.tuning
@@ -517,6 +525,17 @@ def _add_status_interval(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_arithmetic(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--arithmetic",
+        choices=arithmetic.MODES,
+        default="native",
+        help="native: this CPU's fastest kernels, the same digits on the same CPU kind; "
+        "portable: kernels every x86-64 CPU with AVX2 and FMA runs alike, one thread "
+        "(default native; gppo.arithmetic)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="gppo-study", description=__doc__)
     parser.add_argument("--version", action="version", version=f"gppo-study {_version()}")
@@ -540,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="hyperparameter override")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    _add_arithmetic(p)
     p.add_argument("--out", help="output folder (default runs/<algo>-<env>-<perturb>-seed<seed>)")
     p.add_argument(
         "--checkpoint-every",
@@ -616,6 +636,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as exit_:  # usage errors and --help: return the code, do not raise
         return int(exit_.code or 0)
+    # A command whose arithmetic differs from this process's restarts itself with the mode's
+    # environment (gppo.arithmetic.enter); only as the console script, never inside a caller.
+    args.may_restart = argv is None
     try:
         return int(args.func(args))
     except UsageError as error:

@@ -17,11 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gppo import arithmetic
 from gppo.algorithms import Budget, Checkpointing, Progress, ProgressCallback, TrainResult, train
 from gppo.algorithms.registry import get_algorithm
 from gppo.checkpoint import save_checkpoint
 from gppo.envs.make import EnvSpec, check_env_id, make_env
 from gppo.envs.perturbations import Perturbation
+from gppo.errors import UsageError
 from gppo.evaluation import EvalResult, evaluate
 
 #: Offset between a run's training seed and its evaluation seeds: evaluation episodes never
@@ -60,6 +62,9 @@ class RunPlan:
         overrides: hyperparameters by field name, on top of the algorithm's defaults.
         device, threads: where and on how many torch threads to train (see
             :func:`gppo.algorithms.train`).
+        arithmetic: the kernels the run computes with (:mod:`gppo.arithmetic`); the process
+            that executes the run must already be in that mode (it is chosen before torch
+            loads, so a run cannot switch it).
     """
 
     algorithm: str
@@ -70,6 +75,7 @@ class RunPlan:
     overrides: Mapping[str, Any] = field(default_factory=dict)
     device: str = "cpu"
     threads: int | None = 1
+    arithmetic: arithmetic.Mode = "native"
 
     def eval_envs(self) -> list[EnvSpec]:
         """The env of each evaluation variant, in the plan's order."""
@@ -86,6 +92,11 @@ class RunPlan:
         Raises:
             UsageError: one line saying what is wrong.
         """
+        arithmetic.check_supported(self.arithmetic)
+        if self.arithmetic == "portable" and self.threads != 1:
+            raise UsageError(
+                f"arithmetic portable computes on one thread; {self.threads} threads asked for"
+            )
         check_env_id(self.env.env_id)
         get_algorithm(self.algorithm).make_config(self.overrides)
         evaluation = self.evaluation
@@ -111,14 +122,16 @@ class RunHooks:
 @dataclass(frozen=True)
 class RunOutput:
     """A finished run: the resolved config, the training result, the final evaluation (one
-    result per evaluation variant, in the plan's order) and the grid's (one per grid point, in
-    the plan's order; empty without a grid)."""
+    result per evaluation variant, in the plan's order), the grid's (one per grid point, in
+    the plan's order; empty without a grid) and what decided its kernels
+    (:func:`gppo.arithmetic.describe`)."""
 
     plan: RunPlan
     config: Any
     result: TrainResult
     evaluations: list[EvalResult]
     grid_evaluations: list[EvalResult] = field(default_factory=list)
+    arithmetic: dict[str, str] = field(default_factory=dict)
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write the trained run's checkpoint (:func:`gppo.checkpoint.save_checkpoint`)."""
@@ -168,7 +181,11 @@ def execute(
 
     Returns:
         The resolved config, the training result, the final evaluation and the grid's.
+
+    Raises:
+        UsageError: this process computes in another arithmetic than the plan's.
     """
+    arithmetic.require(plan.arithmetic)
     hooks = hooks or RunHooks()
     resume_from = checkpointing.resume_from if checkpointing is not None else None
     saved = (resume_from or {}).get(STATE_KEY)
@@ -215,4 +232,4 @@ def execute(
     )
     evaluations = _evaluate_all(plan, result.agent, plan.evaluation.episodes, eval_envs)
     grid = _evaluate_all(plan, result.agent, plan.evaluation.grid_episodes, plan.grid_envs())
-    return RunOutput(plan, config, result, evaluations, grid)
+    return RunOutput(plan, config, result, evaluations, grid, arithmetic.describe())

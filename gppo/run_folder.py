@@ -111,6 +111,7 @@ class RunFolder:
             "episodes": result.episodes,
             "config": dict(vars(output.config)),
             "numerics": dict(result.numerics),
+            "arithmetic": dict(output.arithmetic),
         }
         (self.path / "run.json").write_text(json.dumps(summary, indent=2) + "\n")
         self.state_path.unlink(missing_ok=True)

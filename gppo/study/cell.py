@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gppo import arithmetic
 from gppo.algorithms import Checkpointing, Progress
 from gppo.evaluation import EPISODE_TABLE_COLUMNS, EvalResult, episode_table
 from gppo.run_core import RunHooks, execute
@@ -37,6 +38,7 @@ from gppo.study.tracking import (
     MetricBuffer,
     RunTracker,
     Store,
+    arithmetic_tags,
     cell_tags,
     flatten,
     logged_points,
@@ -155,6 +157,7 @@ def execute_run(
     handler, log_buffer = _capture_logs()
     buffer: MetricBuffer | None = None
     try:
+        store.set_tags(run_id, arithmetic_tags(arithmetic.describe()))
         spec = run.to_dict()
         store.log_batch(
             run_id,

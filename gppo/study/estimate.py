@@ -39,6 +39,7 @@ import gymnasium as gym
 from rich.table import Table
 from rich.text import Text
 
+from gppo import arithmetic
 from gppo.algorithms import Budget, train
 from gppo.algorithms.progress import Progress
 from gppo.evaluation import evaluate
@@ -139,6 +140,7 @@ def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
     evaluation rate is timed on as many parallel envs as the final evaluation uses (an
     agent acts on them in one batch), one episode each.
     """
+    arithmetic.require(run.arithmetic)  # calibrated as the study's runs will compute
     env = run.env_spec()
     marks: list[tuple[int, float]] = []
 

@@ -16,6 +16,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from gppo import arithmetic
 from gppo.errors import UsageError
 from gppo.study.cell import RunOutcome, execute_run
 from gppo.study.plan import RunSpec
@@ -111,7 +112,7 @@ def make_executor(spec: StudySpec, workers: int | None = None) -> Executor:
     section = spec.executor
     if section.kind == "ray":
         require_ray(spec.where("executor.kind"))
-        return RayExecutor(section.address, section.resources)
+        return RayExecutor(section.address, section.resources, spec.arithmetic)
     return LocalExecutor(workers or section.workers)
 
 
@@ -136,11 +137,18 @@ class RayExecutor:
     """Each run as a Ray task on an existing cluster (``ray start --head``, or a real one).
 
     Tasks ask for one CPU each unless the study's ``resources`` say otherwise; the cluster
-    decides where they run. Progress within a run is not
+    decides where they run. Each task's worker process starts with the study's arithmetic
+    mode in its environment (a Ray runtime environment: Ray starts workers for it afresh, so
+    the mode is set before they import torch). Progress within a run is not
     streamed back (only starts and ends): the MLflow store holds the curves.
     """
 
-    def __init__(self, address: str, resources: Mapping[str, float] | None = None) -> None:
+    def __init__(
+        self,
+        address: str,
+        resources: Mapping[str, float] | None = None,
+        mode: arithmetic.Mode = "native",
+    ) -> None:
         self.address = address
         # Ray's own keywords go to ray.remote as they are; any other name is a custom resource.
         requested = dict(resources or {})
@@ -150,6 +158,7 @@ class RayExecutor:
                 self.options[key] = requested.pop(key)
         if requested:
             self.options["resources"] = requested
+        self.options["runtime_env"] = {"env_vars": arithmetic.variables(mode)}
 
     def prepare(self) -> None:
         """Nothing: the cluster is already running, and Ray connects when the runs start."""

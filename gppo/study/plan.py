@@ -22,6 +22,7 @@ from rich.text import Text
 
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.registry import get_algorithm
+from gppo.arithmetic import Mode
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.run_core import EvaluationPlan, RunPlan
@@ -62,6 +63,9 @@ class RunSpec:
         eval_grid: the evaluation grid's points (canonical perturbation strings, in the grid's
             order) when the study has a grid that covers this env; else empty.
         grid_episodes: evaluation episodes at each grid point.
+        arithmetic: the kernels the run computes with (:mod:`gppo.arithmetic`); not hashed: a
+            study keeps one mode for all its runs (the runner checks), so the mode never tells
+            two cells apart.
     """
 
     algorithm: str
@@ -76,6 +80,7 @@ class RunSpec:
     budget_unit: Literal["steps", "episodes"]
     eval_grid: tuple[str, ...] = ()
     grid_episodes: int = 0
+    arithmetic: Mode = "native"
 
     @property
     def budget(self) -> Budget:
@@ -142,6 +147,7 @@ class RunSpec:
                 self.grid_episodes,
             ),
             self.config,
+            arithmetic=self.arithmetic,
         )
 
 
@@ -219,6 +225,7 @@ def expand(spec: StudySpec) -> Plan:
             budget_unit=budgets[env_id].unit,
             eval_grid=grids[env_id][0],
             grid_episodes=grids[env_id][1],
+            arithmetic=spec.arithmetic,
         )
         for seed in spec.seeds
         for name, config, env_id, num_envs in cells

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from mlflow.entities import Run
 
+from gppo.errors import UsageError
 from gppo.folders import check_writable
 from gppo.study.cell import RunOutcome
 from gppo.study.executors import EventSink, Executor
@@ -25,7 +26,14 @@ from gppo.study.session import ParentRun, Session, study_session
 from gppo.study.spec import StudySpec
 from gppo.study.states import StatePolicy, read_marker
 from gppo.study.stores import check_tracking_store
-from gppo.study.tracking import HASH, Store, role_filter, sqlite_path, study_tags
+from gppo.study.tracking import (
+    HASH,
+    Store,
+    role_filter,
+    run_arithmetic_mode,
+    sqlite_path,
+    study_tags,
+)
 
 
 def check_study(spec: StudySpec) -> None:
@@ -65,20 +73,57 @@ def cell_status(runs: list[Run]) -> str:
     return str(max(runs, key=lambda r: r.info.start_time or 0).info.status)
 
 
-def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
-    """Each planned run's state in the study's store, by run name (``new`` if never run).
-
-    A sqlite store that does not exist yet is not created: looking is not running.
-    """
+def existing_study(spec: StudySpec) -> tuple[Store, str] | None:
+    """The study's store and experiment id, if both exist; ``None`` otherwise. A sqlite store
+    that does not exist yet is not created: looking is not running."""
     db = sqlite_path(spec.tracking_uri)
     if db is not None and not db.exists():
-        return {run.name: "new" for run in plan.runs}
+        return None
     store = Store(spec.tracking_uri)
     experiment = store.find_experiment(spec.name)
-    if experiment is None:
+    return None if experiment is None else (store, str(experiment.experiment_id))
+
+
+def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
+    """Each planned run's state in the study's store, by run name (``new`` if never run)."""
+    found = existing_study(spec)
+    if found is None:
         return {run.name: "new" for run in plan.runs}
-    grouped = cell_runs(store, str(experiment.experiment_id))
+    grouped = cell_runs(*found)
     return {run.name: cell_status(grouped.get(run.config_hash, [])) for run in plan.runs}
+
+
+def check_arithmetic(spec: StudySpec, plan: Plan) -> None:
+    """Refuse to add runs in one arithmetic mode to a study whose results were computed in the
+    other: its FINISHED runs, and the runs a saved training state would continue. Creates
+    nothing (a store that does not exist yet holds no runs).
+
+    Raises:
+        UsageError: names the study's mode, how many runs differ and the first few.
+    """
+    found = existing_study(spec)
+    if found is None:
+        return
+    states = state_policy(spec)
+    continued = set()
+    for run in plan.runs:
+        marker = read_marker(states.folder, run.config_hash) if states else None
+        if marker is not None:
+            continued.add(marker.run_id)
+    other = sorted(
+        r.info.run_name
+        for runs in cell_runs(*found).values()
+        for r in runs
+        if (r.info.status == "FINISHED" or r.info.run_id in continued)
+        and run_arithmetic_mode(r) != spec.arithmetic
+    )
+    if other:
+        shown = ", ".join(other[:3]) + (f" and {len(other) - 3} more" if len(other) > 3 else "")
+        raise UsageError(
+            f"{spec.where('arithmetic')}: {spec.arithmetic}, but {len(other)} of the study's "
+            f"runs were computed in another arithmetic ({shown}): a study keeps one mode; keep "
+            "theirs, or give this one another name"
+        )
 
 
 def saved_steps(spec: StudySpec, plan: Plan) -> dict[str, int]:
@@ -110,10 +155,12 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     """Run every cell of ``plan`` that has no FINISHED run yet; see the module docstring.
 
     Raises:
-        UsageError: :func:`check_study` refuses the study, or another runner holds it.
+        UsageError: :func:`check_study` or :func:`check_arithmetic` refuses the study, or
+            another runner holds it.
     """
     result = StudyResult()
     check_study(spec)
+    check_arithmetic(spec, plan)
     executor.prepare()
     states = state_policy(spec)
     parent = ParentRun(role_filter("study"), study_tags, spec.name)

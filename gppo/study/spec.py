@@ -46,6 +46,7 @@ from pydantic_core import ErrorDetails
 
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.registry import AlgorithmEntry, get_algorithm
+from gppo.arithmetic import Mode
 from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import SCALE_AXES, apply_perturbation, parse_perturbation, scaled
 from gppo.errors import UsageError
@@ -385,6 +386,11 @@ class StudySpec(Section):
     of a run's config hash."""
     executor: ExecutorSpec = Field(default_factory=LocalExecutor)
     """Where the runs run: local processes (default) or a Ray cluster."""
+    arithmetic: Mode = "native"
+    """The kernels every run computes with (:mod:`gppo.arithmetic`): ``native``, this CPU's
+    fastest (the same digits on the same CPU kind), or ``portable``, kernels every x86-64 CPU
+    with AVX2 and FMA runs alike, on one thread. Not part of a run's config hash: a study keeps
+    the mode its runs were computed in (the runner refuses to add runs of the other mode)."""
     tuning: TuningSpec | None = None
     """A hyperparameter search run by ``gppo-study tune`` (:mod:`gppo.study.tuning_spec`)."""
     _source: Path | None = PrivateAttr(default=None)

@@ -62,6 +62,8 @@ PARENT = "mlflow.parentRunId"
 VERSION_PREFIX = tag("version.")
 #: A run's machine-dependent arithmetic (``TrainResult.numerics``): ``gppo.numerics.<name>``.
 NUMERICS_PREFIX = tag("numerics.")
+#: What decided a run's kernels (:func:`gppo.arithmetic.describe`): ``gppo.arithmetic.<name>``.
+ARITHMETIC_PREFIX = tag("arithmetic.")
 
 
 def _provenance_tags(provenance: Mapping[str, str], versions: bool) -> dict[str, str]:
@@ -89,6 +91,16 @@ def cell_tags(run: RunSpec, parent_run_id: str, provenance: Mapping[str, str]) -
         **_provenance_tags(provenance, versions=True),
         tag("python"): platform.python_version(),
     }
+
+
+def arithmetic_tags(described: Mapping[str, str]) -> dict[str, str]:
+    """What decided a run's kernels (:func:`gppo.arithmetic.describe`): ``gppo.arithmetic.*``."""
+    return {f"{ARITHMETIC_PREFIX}{k}": v for k, v in described.items()}
+
+
+def run_arithmetic_mode(run: Run) -> str:
+    """The arithmetic mode ``run`` computed in (``native`` for runs recorded before modes)."""
+    return run.data.tags.get(f"{ARITHMETIC_PREFIX}mode", "native")
 
 
 def numerics_tags(numerics: Mapping[str, str]) -> dict[str, str]:

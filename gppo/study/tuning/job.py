@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gppo.arithmetic import Mode
 from gppo.errors import UsageError
 from gppo.study.optuna_journal import default_storage, is_journal, journal_path_problem
 from gppo.study.plan import canonical_json
@@ -32,6 +33,7 @@ class TuningJob:
         tracking_uri: the MLflow store.
         output: the study's folder (locks, default storage, report figures).
         source: the study file (``None`` for a study built in code).
+        arithmetic: the kernels every trial computes with (the study's ``arithmetic``).
     """
 
     study: str
@@ -42,6 +44,7 @@ class TuningJob:
     tracking_uri: str
     output: Path
     source: Path | None = None
+    arithmetic: Mode = "native"
 
     def where(self, field: str) -> str:
         """``<study file>: <field>``, how an error about one of the study's settings begins."""
@@ -106,4 +109,5 @@ def tuning_job(spec: StudySpec, storage: str | None = None, workers: int = 1) ->
         spec.tracking_uri,
         output,
         spec.source,
+        spec.arithmetic,
     )

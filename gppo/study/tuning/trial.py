@@ -93,6 +93,7 @@ def trial_plan(job: TuningJob, params: Mapping[str, Any], seed: int) -> RunPlan:
             job.evaluation.periodic_episodes,
         ),
         {**job.base, **params},
+        arithmetic=job.arithmetic,
     )
 
 
