@@ -383,6 +383,18 @@ def shown_store(uri: str, study_file: str | None) -> str:
     )
 
 
+def arithmetic_of_runs(recorded: Mapping[str, Any] | None) -> str:
+    """The provenance item on the runs' arithmetic mode and CPUs: what a rerun elsewhere can
+    expect (portable: the same digits on any x86-64 CPU with AVX2 and FMA; native: on the same
+    CPU kind)."""
+    if not recorded or not recorded.get("modes"):
+        return "arithmetic mode of the runs (gppo.arithmetic): not recorded (native)"
+    modes = recorded["modes"]
+    counts = ", ".join(f"{mode} {n} run{'s' * (n != 1)}" for mode, n in modes.items())
+    cpus = "; ".join(recorded.get("cpus", [])) or "not recorded"
+    return f"arithmetic mode of the runs (gppo.arithmetic): {counts}; CPUs of the runs: {cpus}"
+
+
 def provenance(frames: StudyFrames) -> Section:
     """What produced the numbers."""
     p: Mapping[str, Any] = frames.provenance
@@ -401,6 +413,7 @@ def provenance(frames: StudyFrames) -> Section:
             if p.get("numerics")
             else "not recorded"
         ),
+        arithmetic_of_runs(p.get("arithmetic")),
         "packages of the runs: " + "; ".join(f"{k} {', '.join(v)}" for k, v in versions.items()),
         "report computed with: "
         + "; ".join(f"{k} {v}" for k, v in p.get("report_versions", {}).items())

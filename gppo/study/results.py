@@ -55,6 +55,8 @@ from gppo.study.tracking import (
     Store,
     metric_key,
     role_filter,
+    run_arithmetic,
+    run_arithmetic_mode,
     run_numerics,
     run_tag,
     run_versions,
@@ -285,11 +287,27 @@ def _numerics(picked: Sequence[Run]) -> dict[str, list[str]]:
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
+def _arithmetic(picked: Sequence[Run]) -> dict[str, Any]:
+    """The arithmetic modes of the runs (``gppo.arithmetic``), with how many runs used each,
+    and the CPUs they ran on (model and the flags the libraries choose kernels by)."""
+    modes: dict[str, int] = {}
+    cpus: set[str] = set()
+    for run in picked:
+        mode = run_arithmetic_mode(run)
+        modes[mode] = modes.get(mode, 0) + 1
+        described = run_arithmetic(run)
+        if "cpu" in described:
+            cpus.add(f"{described['cpu']} ({described.get('cpu_flags', 'flags unknown')})")
+    return {"modes": dict(sorted(modes.items())), "cpus": sorted(cpus)}
+
+
 def _provenance(
     spec: StudySpec, plan: Plan, uri: str, cells: pd.DataFrame, picked: Sequence[Run]
 ) -> dict[str, Any]:
     def tag_values(name: str) -> list[str]:
         return sorted({run_tag(r, name, "unknown") for r in picked})
+
+    mode_of = {r.info.run_id: run_arithmetic_mode(r) for r in picked}
 
     return {
         "study": spec.name,
@@ -305,13 +323,19 @@ def _provenance(
         "tracking_uri": _absolute(uri),
         "git_commits": tag_values("git_commit"),
         "numerics": _numerics(picked),
+        "arithmetic": _arithmetic(picked),
         "git_dirty": tag_values("git_dirty"),
         "python": tag_values("python"),
         "run_versions": _versions(picked),
         "report_versions": package_versions(REPORT_PACKAGES),
         **{f"report_{k}": v for k, v in git_provenance().items()},
         "runs": [
-            {"name": row.name, "status": row.status, "run_id": row.run_id}
+            {
+                "name": row.name,
+                "status": row.status,
+                "run_id": row.run_id,
+                **({"arithmetic": mode_of[row.run_id]} if row.run_id in mode_of else {}),
+            }
             for row in cells.itertuples()
         ],
     }

@@ -98,6 +98,15 @@ def arithmetic_tags(described: Mapping[str, str]) -> dict[str, str]:
     return {f"{ARITHMETIC_PREFIX}{k}": v for k, v in described.items()}
 
 
+def run_arithmetic(run: Run) -> dict[str, str]:
+    """The :func:`arithmetic_tags` of ``run``, by name (empty for runs recorded before them)."""
+    return {
+        k[len(ARITHMETIC_PREFIX) :]: v
+        for k, v in run.data.tags.items()
+        if k.startswith(ARITHMETIC_PREFIX)
+    }
+
+
 def run_arithmetic_mode(run: Run) -> str:
     """The arithmetic mode ``run`` computed in (``native`` for runs recorded before modes)."""
     return run.data.tags.get(f"{ARITHMETIC_PREFIX}mode", "native")
