@@ -897,3 +897,28 @@ def test_a_ray_task_that_raises_or_whose_worker_dies_fails_its_run_only(
     assert parent.info.status == "FAILED"
     runs = {r.info.run_name: r.info.status for group in cells.values() for r in group}
     assert runs == {"ppo/Pendulum-v1/nominal/seed=0": "FINISHED"}  # seed 1 never started
+
+
+def test_a_portable_study_runs_its_ray_tasks_in_portable_arithmetic(
+    ray_head: RayHead, tmp_path: Path
+) -> None:
+    """``arithmetic: portable``: the cluster's workers were started without the mode, and the
+    tasks still compute in it (the task's runtime environment), as each run's tags record."""
+    study = ray_study(tmp_path, "ray-portable", {"kind": "ray", "address": ray_head.address})
+    data = yaml.safe_load(study.read_text())
+    study.write_text(yaml.safe_dump({**data, "arithmetic": "portable"}, sort_keys=False))
+    done = subprocess.run(
+        [sys.executable, "-m", "gppo.cli", "run", str(study)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    _, cells = study_runs(client, "ray-portable")
+    runs = [r for group in cells.values() for r in group]
+    assert len(runs) == 2
+    for run in runs:
+        assert run.data.tags["gppo.arithmetic.mode"] == "portable"
+        assert run.data.tags["gppo.arithmetic.aten"] == "AVX2"
+        assert run.data.tags["gppo.arithmetic.mkl_cbwr"] == "COMPATIBLE"
