@@ -23,10 +23,13 @@ tasks inherit it from the runner (Ray through the task's runtime environment). A
 calls :func:`apply` before it imports NumPy or torch. :func:`current` says which mode a process
 is in, checked against what torch and NumPy report; :func:`describe` is what a run records.
 
-What the mode cannot pin: MuJoCo and glibc's maths functions are compiled code that picks no
-kernels by CPU beyond glibc's FMA variants (which every CPU the mode runs on takes), so they
-need no pin; MKL's ``COMPATIBLE`` branch is Intel's promise for Intel and compatible CPUs,
-checked across machines by the portable reference record (``reports/portable/``).
+What needs no pin, and what the mode cannot pin: MuJoCo 4.0's library is AVX code without
+FMA instructions and without a CPU check (read off its disassembly), so it runs the same
+instructions everywhere; the maths functions it calls (glibc's ``exp``, ``sin``, ``pow``...)
+choose an FMA variant on every CPU with FMA, so every CPU the mode runs on takes the same one,
+but their rounding is the C library's: its version is recorded (``libc``). MKL's
+``COMPATIBLE`` branch is Intel's promise for Intel and compatible CPUs, checked across
+machines by the portable reference record (``reports/portable/``).
 """
 
 from __future__ import annotations
@@ -264,7 +267,8 @@ def require(mode: Mode) -> None:
 def describe() -> dict[str, str]:
     """What decided this process's kernels, as a run records it: the mode (with what is not
     pinned, if anything), torch's kernel build, MKL's and oneDNN's settings, NumPy's disabled
-    features, torch's threads, the CPU's model and the flags the libraries choose by."""
+    features, torch's threads, the CPU's model and the flags the libraries choose by, and the
+    C library."""
     import torch
 
     flags = cpu_flags()
@@ -277,5 +281,7 @@ def describe() -> dict[str, str]:
         "numpy_disabled": os.environ.get("NPY_DISABLE_CPU_FEATURES", "") or "none",
         "threads": str(torch.get_num_threads()),
         "cpu": cpu_model(),
+        # MuJoCo calls glibc's exp, sin, pow...: their rounding is the C library's.
+        "libc": " ".join(platform.libc_ver()) or "unknown",
         "cpu_flags": " ".join(f for f in RECORDED_FLAGS if f in flags) or "unknown",
     }

@@ -102,3 +102,9 @@ system_metrics: true
 executor:
   kind: local
   workers: 2
+
+# The kernels every run computes with (gppo.arithmetic). native: this CPU's fastest; the same
+# seed gives the same digits on the same CPU kind. portable: kernels every x86-64 CPU with AVX2
+# and FMA runs alike, on one thread: the same digits on any such machine, slower (README,
+# "The same digits"). Not part of a run's config hash: a study keeps the mode of its runs.
+arithmetic: native
