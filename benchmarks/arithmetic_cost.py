@@ -1,7 +1,7 @@
 """What each arithmetic mode costs: training speed of PPO, GPPO and DDPG on Walker2d-v5 in
-native arithmetic (MKL_CBWR=AUTO,STRICT), in portable arithmetic, with MKL outside its
-reproducible mode (how every run computed before the modes existed) and in it without STRICT
-(MKL_CBWR=AUTO), side by side.
+native arithmetic (MKL_CBWR=AUTO), in portable arithmetic, with MKL outside its reproducible
+mode (how every run computed before the modes existed) and in it with STRICT as well
+(MKL_CBWR=AUTO,STRICT), side by side.
 
 Each measurement is a fresh Python process (a mode is fixed before torch loads) training one
 algorithm at its defaults on one torch thread; the variants alternate within each round, for
@@ -26,7 +26,7 @@ ENV = "Walker2d-v5"
 #: Env steps per algorithm (DDPG's random-action phase shortened so that it updates).
 STEPS = {"ppo": 16384, "gppo": 4096, "ddpg": 4000}
 OVERRIDES = {"ddpg": {"start_steps": 1000, "update_after": 1000}}
-VARIANTS = ("native", "portable", "mkl-unpinned", "mkl-auto")
+VARIANTS = ("native", "portable", "mkl-unpinned", "mkl-strict")
 
 #: The child: put the process in its variant, then train and print env-steps/s.
 CHILD = """
@@ -36,9 +36,9 @@ overrides = json.loads(sys.argv[4])
 if variant == "mkl-unpinned":  # MKL initialised before gppo sets MKL_CBWR: no CNR mode
     import torch
     torch.ones(64, 64) @ torch.ones(64, 64)
-if variant == "mkl-auto":  # CNR mode without STRICT
+if variant == "mkl-strict":  # CNR mode with STRICT
     import os
-    os.environ["MKL_CBWR"] = "AUTO"
+    os.environ["MKL_CBWR"] = "AUTO,STRICT"
 import gppo.arithmetic as arithmetic
 if variant == "portable":
     arithmetic.apply("portable")
@@ -101,7 +101,14 @@ def main() -> None:
     if args.out:
         args.out.write_text(
             json.dumps(
-                {"env": ENV, "steps": STEPS, "rates": rates, "described": described}, indent=1
+                {
+                    "env": ENV,
+                    "steps": STEPS,
+                    "rates": rates,
+                    "wall_rates": walls,
+                    "described": described,
+                },
+                indent=1,
             )
         )
 

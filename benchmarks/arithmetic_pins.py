@@ -28,7 +28,7 @@ from gppo import arithmetic
 LEFT_OUT: dict[str, dict[str, str | None]] = {
     "ATen AVX2 (torch's own kernels, random generators)": {"ATEN_CPU_CAPABILITY": None},
     "ATen at its DEFAULT build instead": {"ATEN_CPU_CAPABILITY": "default"},
-    "MKL COMPATIBLE (-> AUTO,STRICT)": {"MKL_CBWR": "AUTO,STRICT"},
+    "MKL COMPATIBLE (-> AUTO)": {"MKL_CBWR": "AUTO"},
     "oneDNN AVX2": {"ONEDNN_MAX_CPU_ISA": None},
     "NumPy without AVX-512 loops": {"NPY_DISABLE_CPU_FEATURES": None},
     "one OpenMP/MKL thread (-> 2)": {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"},

@@ -6,7 +6,7 @@ the CPU they find, and kernels for different instruction sets round differently:
 gives other weights, episodes and returns on another CPU. Two settings follow from that:
 
 - ``native`` (the default): every library takes the fastest kernels this CPU has. MKL runs in
-  conditional numerical reproducibility (``MKL_CBWR=AUTO,STRICT``): without it MKL may choose a
+  conditional numerical reproducibility (``MKL_CBWR=AUTO``): without it MKL may choose a
   code path by the memory alignment of its operands, so an agent loaded from a checkpoint (its
   tensors laid out anew) did not act bit for bit like the one that was saved, on an AMD EPYC.
   Same seed, same CPU kind: the same digits. Another CPU kind: other digits.
@@ -50,8 +50,10 @@ MODES: tuple[str, ...] = get_args(Mode)
 MODE_VARIABLE = "GPPO_ARITHMETIC"
 
 #: MKL's setting in native mode: conditional numerical reproducibility on the branch MKL picks
-#: for this CPU, so that results do not depend on the operands' memory alignment.
-NATIVE_MKL = "AUTO,STRICT"
+#: for this CPU, so that results do not depend on the operands' memory alignment. Not STRICT
+#: (which also makes some routines independent of the thread count): runs train on one thread,
+#: and STRICT cost DDPG's updates a further ~5-25% on an AMD EPYC (reports/benchmarks.md).
+NATIVE_MKL = "AUTO"
 
 #: NumPy 2.4's dispatched groups beyond x86-64-v3 (``numpy._core._multiarray_umath
 #: .__cpu_dispatch__``: X86_V3, X86_V4, AVX512_ICL, AVX512_SPR): disabled in portable mode.

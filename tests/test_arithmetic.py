@@ -64,7 +64,7 @@ def test_native_takes_the_portable_pins_out_and_keeps_a_users_own_settings() -> 
 
 def test_importing_gppo_puts_mkl_in_its_reproducible_mode_unless_told_otherwise() -> None:
     code = "import os, gppo; print(os.environ['MKL_CBWR'])"
-    assert python(code, clean_env()) == "AUTO,STRICT"
+    assert python(code, clean_env()) == "AUTO"
     assert python(code, clean_env(MKL_CBWR="COMPATIBLE")) == "COMPATIBLE"
 
 

@@ -521,6 +521,14 @@ CASES = [
         "seeds: 2", "seeds: 2\nseeds: 3  # twice", "seeds", "# twice", "given twice", id="yaml-dup"
     ),
     pytest.param("name: demo\n", "", "name", "tracking:", "is required", id="missing-name"),
+    pytest.param(
+        "seeds: 2",
+        "seeds: 2\narithmetic: fast",
+        "arithmetic",
+        "arithmetic:",
+        "'native' or 'portable'",
+        id="arithmetic",
+    ),
 ]
 
 
@@ -805,6 +813,7 @@ def test_seed_and_training_perturbation_are_part_of_the_hash(tmp_path: Path) -> 
             "  kind: local\n  workers: 3",
             id="executor",
         ),
+        pytest.param("seeds: 2", "seeds: 2\narithmetic: portable", id="arithmetic"),
     ],
 )
 def test_bookkeeping_does_not_change_hashes(tmp_path: Path, old: str, new: str) -> None:
