@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch import Tensor
 
 from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
 from gppo.errors import NumericalError
@@ -174,6 +175,35 @@ def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() 
     layer.jitter = -10.0  # no amount of 10x retries can make this positive definite
     with pytest.raises(NumericalError, match="not positive definite"):
         layer.factorise()
+
+
+def _floor_at_inducing_points(jitter: float, dtype: torch.dtype) -> Tensor:
+    """The latent variance of each GP of a Walker2d-sized first layer (17 -> 6, M = 128) at its
+    own inducing points, with its variational covariance S -> 0: all the uncertainty that is
+    left where the GP has been told the value exactly. ``(D, M)``."""
+    torch.manual_seed(0)
+    layer = SigmaPointLayer(17, 6, 128, 8, "linear", "mean_field", first=True, jitter=jitter)
+    layer = layer.to(dtype)
+    with torch.no_grad():
+        layer.variational_stddev.fill_(1e-6)
+        factors = layer.factorise()
+        variances = [layer.marginals(factors, layer.inducing_points[d])[1][d] for d in range(6)]
+    return torch.stack(variances)
+
+
+def test_the_default_jitter_floors_a_gps_variance_below_2e_4() -> None:
+    """GPyTorch adds its jitter (1e-4 for float32) to K_zz and to k(x, x); at an inducing point
+    with S -> 0 the variance left is jitter * (2k + jitter) / (k + jitter), about twice the
+    jitter. A jitter of 1e-2 (this project's earlier default) left a floor of ~0.02 under every
+    GP, ~30 return units of std on a normalised Walker2d value head."""
+    jitter = GPPOConfig().jitter
+    floor = _floor_at_inducing_points(jitter, torch.float64)
+    assert float(floor.max()) < 2e-4
+    k = math.log(2.0)  # the initial output scale, softplus(0)
+    assert torch.allclose(floor, torch.full_like(floor, jitter * (2 * k + jitter) / (k + jitter)))
+    # Float32, as training runs: the same floor up to rounding.
+    assert torch.allclose(_floor_at_inducing_points(jitter, torch.float32).double(), floor, atol=1e-6)
+    assert float(_floor_at_inducing_points(1e-2, torch.float64).min()) > 1e-2
 
 
 def test_objective_on_two_samples_against_a_hand_computation() -> None:
