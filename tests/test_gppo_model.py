@@ -201,8 +201,10 @@ def test_the_default_jitter_floors_a_gps_variance_below_2e_4() -> None:
     assert float(floor.max()) < 2e-4
     k = math.log(2.0)  # the initial output scale, softplus(0)
     assert torch.allclose(floor, torch.full_like(floor, jitter * (2 * k + jitter) / (k + jitter)))
-    # Float32, as training runs: the same floor up to rounding.
-    assert torch.allclose(_floor_at_inducing_points(jitter, torch.float32).double(), floor, atol=1e-6)
+    # Float32, as training runs: the same floor up to rounding, which scatters it by ~8% here
+    # (the variance is a difference of two numbers ~3000 times larger).
+    in_float32 = _floor_at_inducing_points(jitter, torch.float32).double()
+    assert torch.allclose(in_float32, floor, atol=2.5e-5)
     assert float(_floor_at_inducing_points(1e-2, torch.float64).min()) > 1e-2
 
 

@@ -87,7 +87,13 @@ class GPPOConfig:
     num_inducing: int = 128
     num_sigma_points: int = 8
     covariance: CovarianceKind = "mean_field"
-    jitter: float = 1e-2
+    jitter: float = 1e-4
+    """Added to the diagonals of ``K_zz`` and ``k(x, x)`` of every GP, as GPyTorch's
+    ``VariationalStrategy`` adds its ``jitter_val`` (1e-4 for float32 parameters): the variance
+    a GP keeps where it is most certain is about twice this. The authors' code also sets
+    ``cholesky_jitter(1e-2)``, but that is only GPyTorch's fallback after a failed float32
+    factorisation, and GPyTorch factorises ``K_zz`` in float64, so 1e-2 never applies; a 1e-2
+    here floored every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
     value_estimate: Literal["sample", "mean"] = "sample"
     """Values for GAE: one sample of the predictive mixture per state (the paper) or its mean."""
     normalize_advantages: bool = True
