@@ -14,7 +14,8 @@ Stated tolerances (``gppo.models.matmul_precision``):
 
 Stress: points on top of inducing points, where a layer's variance is a difference of nearly
 equal terms; posterior standard deviations down to 0.02; the former default jitter 1e-2 and
-the present 1e-4; Walker2d-v5 (17-d observations, 6 actions) and Humanoid-v5 (348-d, 17 actions) sizes.
+the present 1e-4; Walker2d-v5 (17-d observations, 6 actions) and Humanoid-v5 (348-d, 17
+actions) sizes.
 """
 
 from __future__ import annotations

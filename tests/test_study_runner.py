@@ -218,3 +218,31 @@ def test_an_interrupted_study_completes_on_the_next_run(tmp_path: Path, how: str
     assert len(runs) == 3
     assert {r.info.status for r in runs} == {"FINISHED"}
     assert len({r.data.tags["gppo.config_hash"] for r in runs}) == 3
+
+
+def test_one_algorithm_under_two_labels_is_two_rows_of_the_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An ablation's shape: PPO twice, once as itself and once labelled with other overrides;
+    the runs are named and tagged by label and the report compares the labels."""
+    study = write_study(
+        tmp_path,
+        f"  - {{name: ppo, overrides: {PPO}}}\n"
+        f"  - {{name: ppo, label: ppo-narrow, overrides: {{rollout_steps: 64, hidden: [4]}}}}",
+        steps=256,
+        seeds=1,
+    )
+    assert main(["run", str(study)]) == 0
+    runs = {r.info.run_name: r for r in cell_runs(tmp_path)}
+    assert sorted(runs) == [
+        "ppo-narrow/Pendulum-v1/nominal/seed=0",
+        "ppo/Pendulum-v1/nominal/seed=0",
+    ]
+    narrow = runs["ppo-narrow/Pendulum-v1/nominal/seed=0"].data
+    assert narrow.tags["gppo.algorithm"] == "ppo"
+    assert narrow.tags["gppo.label"] == "ppo-narrow"
+    assert narrow.params["config.hidden"] == "(4,)"
+    assert main(["report", str(study), "--quick", "--out", str(tmp_path / "report")]) == 0
+    capsys.readouterr()
+    final = (tmp_path / "report" / "tables" / "aggregate.csv").read_text()
+    assert {line.split(",")[0] for line in final.splitlines()[1:]} == {"ppo", "ppo-narrow"}

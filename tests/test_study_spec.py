@@ -996,3 +996,63 @@ def test_a_bad_grid_is_one_line_naming_its_field(
     path, err = load_error(tmp_path, text)
     assert str(err).startswith(f"{path}:{line_of(text, needle)}: {field}: "), str(err)
     assert part in str(err)
+
+
+# ---------------------------------------------------------------------------------------------
+# One algorithm several times, under labels
+# ---------------------------------------------------------------------------------------------
+
+LABELLED = """\
+name: ablation
+seeds: 1
+algorithms:
+  - {name: ppo}
+  - {name: ppo, label: ppo-small, overrides: {hidden: [8]}}
+  - {name: ppo, label: ppo-tiny-lr, overrides: {policy_lr: 0.00001}}
+environments: [{id: Pendulum-v1, steps: 1000}]
+"""
+
+
+def test_labelled_entries_of_one_algorithm_are_runs_of_their_own(tmp_path: Path) -> None:
+    plan = plan_of(tmp_path, LABELLED)
+    assert [r.name for r in plan.runs] == [
+        "ppo/Pendulum-v1/nominal/seed=0",
+        "ppo-small/Pendulum-v1/nominal/seed=0",
+        "ppo-tiny-lr/Pendulum-v1/nominal/seed=0",
+    ]
+    assert {r.algorithm for r in plan.runs} == {"ppo"}
+    assert [r.shown for r in plan.runs] == ["ppo", "ppo-small", "ppo-tiny-lr"]
+    assert plan.runs[1].config["hidden"] == (8,)
+    assert len(set(plan.hashes)) == 3
+    # The unlabelled entry hashes as it did before labels existed.
+    unlabelled = edit(LABELLED, "  - {name: ppo, label: ppo-small, overrides: {hidden: [8]}}\n", "")
+    unlabelled = edit(
+        unlabelled, "  - {name: ppo, label: ppo-tiny-lr, overrides: {policy_lr: 0.00001}}\n", ""
+    )
+    assert plan_of(tmp_path, unlabelled).runs[0].config_hash == plan.runs[0].config_hash
+
+
+def test_a_label_is_part_of_the_hash_so_equal_configs_stay_apart(tmp_path: Path) -> None:
+    text = edit(LABELLED, "label: ppo-small, overrides: {hidden: [8]}", "label: ppo-same")
+    plan = plan_of(tmp_path, text)
+    assert plan.runs[0].config == plan.runs[1].config
+    assert plan.runs[0].config_hash != plan.runs[1].config_hash
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "part"),
+    [
+        pytest.param("label: ppo-small, ", "", "algorithms.1.name", "'ppo' is listed twice",
+                     id="unlabelled-twice"),
+        pytest.param("label: ppo-tiny-lr", "label: ppo-small", "algorithms.2.label",
+                     "'ppo-small' is listed twice", id="label-twice"),
+        pytest.param("label: ppo-small", "label: ppo/small", "algorithms.1.label",
+                     "letters, digits", id="label-slash"),
+    ],
+)  # fmt: skip
+def test_entries_the_study_cannot_tell_apart_are_refused(
+    tmp_path: Path, old: str, new: str, field: str, part: str
+) -> None:
+    _, error = load_error(tmp_path, edit(LABELLED, old, new))
+    assert f"{field}: " in str(error)
+    assert part in str(error)

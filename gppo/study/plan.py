@@ -66,6 +66,8 @@ class RunSpec:
         arithmetic: the kernels the run computes with (:mod:`gppo.arithmetic`); not hashed: a
             study keeps one mode for all its runs (the runner checks), so the mode never tells
             two cells apart.
+        label: the study's name for the algorithm entry (:attr:`AlgorithmSpec.label`); empty
+            for an entry without one, which the study calls by ``algorithm``.
     """
 
     algorithm: str
@@ -81,6 +83,12 @@ class RunSpec:
     eval_grid: tuple[str, ...] = ()
     grid_episodes: int = 0
     arithmetic: Mode = "native"
+    label: str = ""
+
+    @property
+    def shown(self) -> str:
+        """The algorithm as the study names it: the entry's label, or the algorithm's name."""
+        return self.label or self.algorithm
 
     @property
     def budget(self) -> Budget:
@@ -89,23 +97,27 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        """Readable, unique within a study: ``gppo/Walker2d-v5/gravity=0.5/seed=2``."""
-        return f"{self.algorithm}/{self.env_id}/{self.perturbation}/seed={self.seed}"
+        """Readable, unique within a study: ``gppo/Walker2d-v5/gravity=0.5/seed=2`` (the
+        entry's label in place of the algorithm where it has one)."""
+        return f"{self.shown}/{self.env_id}/{self.perturbation}/seed={self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
         """Everything that determines the run's result, as JSON-able data (what is hashed).
 
         A run without an evaluation grid has no ``grid`` entry at all, so studies without one
-        keep the hashes (and the finished runs) they had before grids existed."""
+        keep the hashes (and the finished runs) they had before grids existed; likewise a run
+        of an unlabelled entry has no ``label``."""
         evaluation: dict[str, Any] = {
             **self.evaluation.model_dump(mode="json"),
             "perturbations": list(self.eval_perturbations),
         }
         if self.eval_grid:
             evaluation["grid"] = {"points": list(self.eval_grid), "episodes": self.grid_episodes}
+        labelled = {"label": self.label} if self.label else {}
         return {
             "hash_version": HASH_VERSION,
             "algorithm": self.algorithm,
+            **labelled,
             "config": self.config,
             "env": {
                 "id": self.env_id,
@@ -197,12 +209,13 @@ class Plan:
 
 def expand(spec: StudySpec) -> Plan:
     """The study's grid: seeds x algorithms x environments x training perturbations."""
-    cells: list[tuple[str, dict[str, Any], str, int]] = []
+    cells: list[tuple[str, str, dict[str, Any], str, int]] = []
     for algorithm in spec.algorithms:
         default_num_envs = get_algorithm(algorithm.name).default_num_envs
         for env in spec.environments:
             config = dataclasses.asdict(algorithm.config(env.id))
-            cells.append((algorithm.name, config, env.id, env.num_envs or default_num_envs))
+            num_envs = env.num_envs or default_num_envs
+            cells.append((algorithm.name, algorithm.label or "", config, env.id, num_envs))
     budgets = {env.id: env.budget for env in spec.environments}  # validated by Budget itself
     grid = spec.evaluate_grid
     points = tuple(text for text, _ in grid.points()) if grid is not None else ()
@@ -226,9 +239,10 @@ def expand(spec: StudySpec) -> Plan:
             eval_grid=grids[env_id][0],
             grid_episodes=grids[env_id][1],
             arithmetic=spec.arithmetic,
+            label=label,
         )
         for seed in spec.seeds
-        for name, config, env_id, num_envs in cells
+        for name, label, config, env_id, num_envs in cells
         for perturbation in spec.perturbations.train
     )
     return Plan(spec.name, runs)

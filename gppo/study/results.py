@@ -164,7 +164,7 @@ def _cell_row(run: RunSpec, status: str, picked: Run | None) -> dict[str, Any]:
     metrics = picked.data.metrics if picked is not None else {}
     return {
         "name": run.name,
-        "algorithm": run.algorithm,
+        "algorithm": run.shown,
         "env": run.env_id,
         "train_perturbation": run.perturbation,
         "seed": run.seed,
@@ -180,8 +180,10 @@ def _cell_row(run: RunSpec, status: str, picked: Run | None) -> dict[str, Any]:
 
 
 def _keys(run: RunSpec) -> dict[str, Any]:
+    """A run's identity in the tidy frames; ``algorithm`` is the study's name for its entry
+    (its label where it has one)."""
     return {
-        "algorithm": run.algorithm,
+        "algorithm": run.shown,
         "env": run.env_id,
         "train_perturbation": run.perturbation,
         "seed": run.seed,
@@ -278,10 +280,11 @@ def _versions(picked: Sequence[Run]) -> dict[str, list[str]]:
 
 
 def _numerics(picked: Sequence[Run]) -> dict[str, list[str]]:
-    """Per algorithm, the distinct machine-dependent arithmetic its runs used (``name=value``)."""
+    """Per algorithm (entry label), the distinct machine-dependent arithmetic its runs used
+    (``name=value``)."""
     out: dict[str, set[str]] = {}
     for run in picked:
-        algorithm = run_tag(run, "algorithm", "unknown")
+        algorithm = run_tag(run, "label", run_tag(run, "algorithm", "unknown"))
         for name, value in run_numerics(run).items():
             out.setdefault(algorithm, set()).add(f"{name}={value}")
     return {k: sorted(v) for k, v in sorted(out.items())}
@@ -407,7 +410,7 @@ def load_results(
         final=pd.DataFrame(final_rows, columns=list(FINAL_COLUMNS)),
         episodes=_concat(episodes, EPISODE_COLUMNS),
         curves=_concat(curves, CURVE_COLUMNS),
-        algorithms=tuple(a.name for a in spec.algorithms),
+        algorithms=tuple(a.key for a in spec.algorithms),
         envs=tuple(e.id for e in spec.environments),
         train_perturbations=spec.perturbations.train,
         eval_perturbations=spec.perturbations.evaluate,

@@ -80,6 +80,7 @@ EXECUTOR_KINDS = ("local", "ray")
 #: MLflow 3.13 (docs/design.md), so they are refused here rather than when the runner starts.
 TRACKING_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "databricks")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+_LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,59}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -92,6 +93,10 @@ class AlgorithmSpec(Section):
 
     name: StrictStr
     """A registered algorithm: ``gppo``, ``ppo`` or ``ddpg``."""
+    label: StrictStr | None = None
+    """What the study calls this entry in run names, tables and figures (default: ``name``):
+    with labels, one algorithm can be listed several times under different overrides, say
+    the rows of an ablation. Letters, digits, ``_ - .``."""
     include: StrictStr | None = None
     """A file of overrides written by ``gppo-study tune --export`` (relative to the study
     file); its tuned values go on top of this entry's ``overrides`` (the search started from
@@ -106,6 +111,21 @@ class AlgorithmSpec(Section):
     def _registered(cls, name: str) -> str:
         get_algorithm(name)
         return name
+
+    @field_validator("label")
+    @classmethod
+    def _safe_label(cls, label: str | None) -> str | None:
+        if label is not None and not _LABEL.fullmatch(label):
+            raise ValueError(
+                "must be 1-60 letters, digits, '_', '-' or '.', starting with a letter or a "
+                f"digit (it names runs and table rows), got {label!r}"
+            )
+        return label
+
+    @property
+    def key(self) -> str:
+        """How the study tells this entry apart: its ``label``, or its ``name`` without one."""
+        return self.label or self.name
 
     @model_validator(mode="before")
     @classmethod
@@ -450,7 +470,10 @@ class StudySpec(Section):
     def _distinct_algorithms(
         cls, algorithms: tuple[AlgorithmSpec, ...]
     ) -> tuple[AlgorithmSpec, ...]:
-        check_distinct([a.name for a in algorithms], lambda i: (i, "name"))
+        check_distinct(
+            [a.key for a in algorithms],
+            lambda i: (i, "label" if algorithms[i].label else "name"),
+        )
         return algorithms
 
     @field_validator("environments")
@@ -505,13 +528,16 @@ class StudySpec(Section):
 
     def tuning_base(self) -> dict[str, Any]:
         """The overrides tuning trials start from: the study's own for the tuned algorithm and
-        env when it lists that algorithm, else none (the defaults)."""
+        env when it lists that algorithm (its unlabelled entry, or else the first), else none
+        (the defaults)."""
         if self.tuning is None:
             return {}
-        for algorithm in self.algorithms:
-            if algorithm.name == self.tuning.algorithm:
-                return {**algorithm.overrides, **algorithm.env_overrides.get(self.tuning.env, {})}
-        return {}
+        same = [a for a in self.algorithms if a.name == self.tuning.algorithm]
+        if not same:
+            return {}
+        # Listed several times under labels: the unlabelled entry, or else the first.
+        algorithm = next((a for a in same if a.label is None), same[0])
+        return {**algorithm.overrides, **algorithm.env_overrides.get(self.tuning.env, {})}
 
     @property
     def tracking_uri(self) -> str:

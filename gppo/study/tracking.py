@@ -84,6 +84,7 @@ def cell_tags(run: RunSpec, parent_run_id: str, provenance: Mapping[str, str]) -
         PARENT: parent_run_id,
         ROLE: "cell",
         tag("algorithm"): run.algorithm,
+        tag("label"): run.shown,
         tag("env"): run.env_id,
         tag("perturbation"): run.perturbation,
         tag("seed"): str(run.seed),
