@@ -415,6 +415,35 @@ def _value(obs: np.ndarray) -> np.ndarray:
     return _recognisable_value(torch.from_numpy(np.asarray(obs, dtype=np.float32))).numpy()
 
 
+def test_env_loop_can_treat_truncation_as_termination() -> None:
+    """``truncation="terminate"`` (the GPPO authors' rule): the truncated row's next value is 0,
+    the rows around it are as with the bootstrap, and termination is not claimed."""
+    seed, n, cut, steps = 5, 2, 199, 205
+    rollouts = {}
+    for truncation in ("bootstrap", "terminate"):
+        loop = _loop("Pendulum-v1", n, seed)
+        try:
+            rollout = Rollout(steps, n, 3, 1)
+            loop.collect(rollout, steps, _zero_policy(1), _recognisable_value, truncation)
+        finally:
+            loop.envs.close()
+        rollouts[truncation] = rollout
+    boot, term = rollouts["bootstrap"], rollouts["terminate"]
+    np.testing.assert_array_equal(term.next_values[cut], np.zeros(n))
+    assert (boot.next_values[cut] != 0).all()
+    others = np.arange(steps) != cut
+    np.testing.assert_array_equal(term.next_values[others], boot.next_values[others])
+    np.testing.assert_array_equal(term.done, boot.done)
+    assert not term.terminated.any()
+
+
+def test_gppo_truncation_is_an_option_checked_by_name() -> None:
+    entry = get_algorithm("gppo")
+    assert entry.make_config({"truncation": "terminate"}).truncation == "terminate"
+    with pytest.raises(UsageError, match="truncation"):
+        entry.make_config({"truncation": "cut"})
+
+
 @pytest.mark.parametrize("chunks", [(205,), (200, 5), (150, 55)])
 def test_env_loop_bootstraps_truncation_from_final_observation(chunks: tuple[int, ...]) -> None:
     """Pendulum-v1 truncates at step 200: that row's next value is V(last state), not V(reset).

@@ -39,7 +39,7 @@ from gppo.algorithms.early_stopping import KLStop, KLStopRule, approx_kl
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
 from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.result import TrainResult
-from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.algorithms.rollout import EnvLoop, Truncation, run_iterations
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
 from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
@@ -94,6 +94,11 @@ class GPPOConfig:
     ``cholesky_jitter(1e-2)``, but that is only GPyTorch's fallback after a failed float32
     factorisation, and GPyTorch factorises ``K_zz`` in float64, so 1e-2 never applies; a 1e-2
     here floored every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
+    truncation: Truncation = "bootstrap"
+    """A time-limit truncation in GAE: bootstrapped from the value of the episode's last state
+    (``bootstrap``, ours: the episode was cut, not ended) or treated as a termination
+    (``terminate``, the authors' code, which with gamma 0.999 values a fall and a time-out
+    alike)."""
     value_estimate: Literal["sample", "mean"] = "sample"
     """Values for GAE: one sample of the predictive mixture per state (the paper) or its mean."""
     normalize_advantages: bool = True
@@ -397,7 +402,7 @@ def train(
         check_finite(model)
         with torch.no_grad():
             frozen[:] = [model.factorise()]
-        loop.collect(rollout, steps, policy_step, value_fn)
+        loop.collect(rollout, steps, policy_step, value_fn, config.truncation)
         if not np.isfinite(rollout.actions[:steps]).all():
             raise NumericalError(
                 f"GPPO produced non-finite actions before env step {loop.env_steps}"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -26,6 +26,9 @@ from gppo.envs.normalization import ObservationNormalizer
 PolicyStep = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
 #: ``(B, obs_dim)`` normalised obs -> values ``(B,)`` in return units.
 ValueFn = Callable[[Tensor], Tensor]
+#: What a time-limit truncation is worth: the value of the episode's last state (``bootstrap``,
+#: the textbook choice: the episode was cut, not ended) or nothing (``terminate``).
+Truncation = Literal["bootstrap", "terminate"]
 
 
 class EnvLoop(EnvRun):
@@ -71,12 +74,22 @@ class EnvLoop(EnvRun):
         return torch.from_numpy(self.normalizer(raw)).to(self.device)
 
     @torch.no_grad()
-    def collect(self, rollout: Rollout, steps: int, policy: PolicyStep, value: ValueFn) -> int:
+    def collect(
+        self,
+        rollout: Rollout,
+        steps: int,
+        policy: PolicyStep,
+        value: ValueFn,
+        truncation: Truncation = "bootstrap",
+    ) -> int:
         """Fill the first ``steps`` rows of ``rollout``; returns env steps taken (steps * N).
 
         ``next_values`` is the value of the true next state: the next row's state within an
         episode, the last observation of an episode that was truncated, and the current state
-        after the final row (the bootstrap for GAE).
+        after the final row (the bootstrap for GAE). With ``truncation="terminate"`` a
+        time-limit truncation is treated as a termination instead: its next value stays 0,
+        as in the GPPO authors' code (``rollout.terminated`` still records only the env's own
+        terminations).
         """
         for t in range(steps):
             self.normalizer.update(self.obs)
@@ -101,7 +114,7 @@ class EnvLoop(EnvRun):
                 rollout.next_values[t - 1] = np.where(
                     rollout.done[t - 1], rollout.next_values[t - 1], rollout.values[t]
                 )
-            if truncated.any():
+            if truncation == "bootstrap" and truncated.any():
                 # Bootstrap from the episode's real last state (Gymnasium 1.x, SAME_STEP mode).
                 last = final_observations(next_obs, truncated, info)[truncated]
                 rollout.next_values[t][truncated] = value(self._normalised(last)).cpu().numpy()
