@@ -3,9 +3,14 @@
 #     gppo-study plan studies/paper-cpu.yaml --estimate   # the 12 runs and what they will cost
 #     gppo-study run studies/paper-cpu.yaml
 #
-# Same tasks, seeds, evaluation and perturbations as the paper; GPPO with the authors' settings
-# against PPO configured as the authors' baseline (Stable-Baselines3's PPO with its defaults);
-# budgets in env steps instead of the paper's 10,000 (Walker2d-v5) and 15,000 (Humanoid-v5)
+# Same tasks, seeds, evaluation and perturbations as the paper, but neither algorithm as the
+# authors ran it: GPPO at this project's defaults, which take the authors' Walker2d
+# hyperparameter values but differ from their code in behaviour (KL weight, value targets,
+# sampling, truncation, evaluation mode; see the README's GPPO section), with the jitter these
+# runs were made with (1e-2, pinned below: the default is now GPyTorch's 1e-4); PPO at
+# Stable-Baselines3's defaults, which is NOT the authors' baseline (they ran SB3's PPO at RL
+# Baselines3 Zoo's Walker2d values: learning rate 5.05e-5, 20 epochs, clip 0.1, minibatch 512).
+# Budgets in env steps instead of the paper's 10,000 (Walker2d-v5) and 15,000 (Humanoid-v5)
 # episodes, which are millions of env steps each: a day or more per GPPO run on this CPU.
 #
 # Differences from the paper's protocol, all forced by the machine or the engine:
@@ -24,7 +29,9 @@
 #     normalised by running statistics (SB3 without VecNormalize normalises neither; the paper
 #     does not say whether VecNormalize was used), a state-independent log-std as SB3's.
 #   - DDPG (in studies/paper.yaml, not in the paper) is left out to fit the budget.
-#   - GPPO: the authors' Walker2d settings, float32 throughout (the engine's default).
+#   - GPPO: the authors' Walker2d values, float32 throughout (the engine's default), jitter
+#     1e-2 (this project's default when the shipped runs were made; it floors every GP's
+#     variance at ~0.02, see the README).
 #   - Robustness: besides the paper's gravity variants, the Walker2d-v5 models are evaluated on
 #     a grid of gravity x mass x friction scales (36 points, 8 episodes each), with the worst
 #     case over the grid as robust-RL benchmarks report it; the paper has no such grid.
@@ -35,6 +42,8 @@ seeds: 3
 
 algorithms:
   - name: gppo
+    overrides:
+      jitter: 0.01   # what reports/paper-cpu/store was computed with (the old default)
   - name: ppo
     overrides:
       gae_lambda: 0.95

@@ -27,11 +27,13 @@ seeds: 3
 algorithms:
   # GPPO's defaults are the authors' Walker2d settings: 8 envs x 286 steps, minibatch 512,
   # 9 epochs, Adam lr 2.54e-3, gamma 0.999, GAE lambda 0.9, clip 0.156, c1 0.574, c2 2e-6,
-  # grad-norm 0.667, beta 0.5, target KL 0.01, M = 128 inducing points, Q = 8 sigma points.
-  # They serve Humanoid-v5 too; put other settings under env_overrides: {Humanoid-v5: {...}}.
+  # grad-norm 0.667, beta 0.5, target KL 0.01, M = 128 inducing points, Q = 8 sigma points,
+  # jitter 1e-4 as GPyTorch adds it. Their code also behaves differently from ours in several
+  # ways (README, GPPO), and they ran Humanoid-v5 at its own settings, not these.
   - name: gppo
-  # The authors' baseline was Stable-Baselines3's PPO with its defaults; ours are close
-  # (64x64 tanh, lr 3e-4, clip 0.2, 10 epochs), with 8 envs and normalised observations.
+  # Not the authors' baseline: they ran Stable-Baselines3's PPO at RL Baselines3 Zoo's values
+  # (Walker2d: learning rate 5.05e-5, 20 epochs, clip 0.1, minibatch 512), not at SB3's
+  # defaults; this entry is ours at its defaults (64x64 tanh, lr 3e-4, clip 0.2, 10 epochs).
   - name: ppo
   # Not in the paper: the usual off-policy baseline (256x256, 10k random steps, polyak 0.995).
   - name: ddpg

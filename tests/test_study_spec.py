@@ -14,6 +14,7 @@ from rich.console import Console
 
 from gppo.algorithms import get_algorithm
 from gppo.algorithms.budget import Budget
+from gppo.algorithms.registry import hashed_config
 from gppo.envs import parse_perturbation
 from gppo.errors import UsageError
 from gppo.study import (
@@ -1056,3 +1057,21 @@ def test_entries_the_study_cannot_tell_apart_are_refused(
     _, error = load_error(tmp_path, edit(LABELLED, old, new))
     assert f"{field}: " in str(error)
     assert part in str(error)
+
+
+def test_an_option_added_later_keeps_the_hashes_of_runs_made_before_it(tmp_path: Path) -> None:
+    """GPPO's ``truncation`` came after runs had been recorded: at its default (how those runs
+    computed) it is not hashed, so they are still found as finished; set, it rehashes."""
+    text = (
+        "name: t\nseeds: 1\nalgorithms: [{name: gppo}]\n"
+        "environments: [{id: Pendulum-v1, steps: 9}]\n"
+    )
+    (default,) = plan_of(tmp_path, text).runs
+    assert default.config["truncation"] == "bootstrap"
+    assert "truncation" not in default.to_dict()["config"]
+    assert hashed_config("gppo", default.config) == default.to_dict()["config"]
+    (terminate,) = plan_of(
+        tmp_path, edit(text, "{name: gppo}", "{name: gppo, overrides: {truncation: terminate}}")
+    ).runs
+    assert terminate.to_dict()["config"]["truncation"] == "terminate"
+    assert terminate.config_hash != default.config_hash

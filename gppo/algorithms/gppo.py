@@ -25,8 +25,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -94,6 +95,11 @@ class GPPOConfig:
     ``cholesky_jitter(1e-2)``, but that is only GPyTorch's fallback after a failed float32
     factorisation, and GPyTorch factorises ``K_zz`` in float64, so 1e-2 never applies; a 1e-2
     here floored every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
+    #: Fields added after runs had been recorded, each with the value that computes as those
+    #: runs did: a run's content hash leaves a field out at that value (``hashed_config``), so
+    #: the runs made before it existed are still found as finished.
+    ADDED_LATER: ClassVar[Mapping[str, Any]] = {"truncation": "bootstrap"}
+
     truncation: Truncation = "bootstrap"
     """A time-limit truncation in GAE: bootstrapped from the value of the episode's last state
     (``bootstrap``, ours: the episode was cut, not ended) or treated as a termination

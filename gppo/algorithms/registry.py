@@ -131,6 +131,14 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
 }
 
 
+def hashed_config(name: str, config: Mapping[str, Any]) -> dict[str, Any]:
+    """``config`` (a resolved config of algorithm ``name`` as a dict) as a run's content hash
+    covers it: without the fields its config class added after runs had been recorded
+    (``ADDED_LATER``) where they hold the value that computes as those runs did."""
+    later: Mapping[str, Any] = getattr(get_algorithm(name).config_cls, "ADDED_LATER", {})
+    return {k: v for k, v in config.items() if not (k in later and later[k] == v)}
+
+
 def get_algorithm(name: str) -> AlgorithmEntry:
     """The registered algorithm called ``name``; a UsageError lists the known ones."""
     try:

@@ -21,7 +21,7 @@ from rich.table import Table
 from rich.text import Text
 
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.registry import get_algorithm
+from gppo.algorithms.registry import get_algorithm, hashed_config
 from gppo.arithmetic import Mode
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
@@ -118,7 +118,7 @@ class RunSpec:
             "hash_version": HASH_VERSION,
             "algorithm": self.algorithm,
             **labelled,
-            "config": self.config,
+            "config": hashed_config(self.algorithm, self.config),
             "env": {
                 "id": self.env_id,
                 "num_envs": self.num_envs,
