@@ -48,6 +48,9 @@ MODES: tuple[str, ...] = get_args(Mode)
 
 #: The variable that names a process's mode (absent: ``native``).
 MODE_VARIABLE = "GPPO_ARITHMETIC"
+#: Set by :func:`enter` on the process it restarts into a mode, so that a restart that still
+#: does not put the libraries in the mode is reported instead of repeated.
+RESTARTED_VARIABLE = "GPPO_ARITHMETIC_RESTARTED"
 
 #: MKL's setting in native mode: conditional numerical reproducibility on the branch MKL picks
 #: for this CPU, so that results do not depend on the operands' memory alignment. Not STRICT
@@ -240,6 +243,11 @@ def enter(mode: Mode, may_restart: bool) -> None:
     check_supported(mode)
     if _runs_in(mode):
         return
+    if os.environ.get(RESTARTED_VARIABLE) == mode:  # restarted once already: never loop
+        raise UsageError(
+            f"arithmetic {mode}: restarted with its settings, but not every library took them: "
+            + "; ".join(unpinned())
+        )
     if not may_restart:
         raise UsageError(
             f"arithmetic {mode} asked for, but this process computes in {_mode_named()} "
@@ -249,7 +257,7 @@ def enter(mode: Mode, may_restart: bool) -> None:
     sys.stdout.flush()
     sys.stderr.flush()
     argv = [sys.executable, *sys.orig_argv[1:]]
-    os.execve(sys.executable, argv, environment(mode))
+    os.execve(sys.executable, argv, {**environment(mode), RESTARTED_VARIABLE: mode})
 
 
 def require(mode: Mode) -> None:

@@ -24,7 +24,7 @@ from gppo.errors import UsageError
 from gppo.run_core import EvaluationPlan, RunPlan, execute
 
 #: The variables a test's child process must not inherit from the suite's own environment.
-MODE_KEYS = (*arithmetic.PORTABLE, "GPPO_ARITHMETIC")
+MODE_KEYS = (*arithmetic.PORTABLE, "GPPO_ARITHMETIC", "GPPO_ARITHMETIC_RESTARTED")
 
 
 def clean_env(**extra: str) -> dict[str, str]:
@@ -126,6 +126,16 @@ def test_the_mode_variable_alone_does_not_make_a_process_portable(
     ):
         arithmetic.current()
     assert "not pinned" in arithmetic.describe()["mode"]
+
+
+def test_a_restart_that_did_not_pin_the_libraries_is_reported_not_repeated(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """This process (torch loaded with its own kernels) stands for a restarted one whose
+    libraries ignored the settings: ``enter`` says what is not pinned instead of restarting."""
+    monkeypatch.setenv("GPPO_ARITHMETIC_RESTARTED", "portable")
+    with pytest.raises(UsageError, match="restarted with its settings, but not every library"):
+        arithmetic.enter("portable", may_restart=True)
 
 
 def _tiny_plan(mode: arithmetic.Mode) -> RunPlan:
