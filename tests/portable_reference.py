@@ -1,7 +1,8 @@
 """The portable reference record: small runs of PPO, GPPO and DDPG in portable arithmetic, each
 through ``gppo-study train --arithmetic portable``, reduced to what a second machine must
 reproduce to the last bit: every training episode's return and length, every final
-evaluation return, and a sha256 of each saved tensor of the trained networks.
+evaluation return, and a sha256 of each saved tensor of the trained networks, beside the
+resolved config (so that a changed default reads as such, not as a change of arithmetic).
 
 ``reports/portable/reference.json`` holds one such record, with the CPU it was made on and the
 commit; ``tests/test_portable_reference.py`` makes a fresh one and compares. Written anew with::
@@ -82,6 +83,7 @@ def train_one(
     episodes = out / "training_episodes.csv"
     return {
         "arithmetic": run["arithmetic"],
+        "config": run["config"],
         "episode_returns": _floats(episodes, "return"),
         "episode_lengths": [int(float.fromhex(n)) for n in _floats(episodes, "length")],
         "evaluation_returns": _floats(out / "evaluation.csv", "return"),
@@ -104,6 +106,14 @@ def first_difference(fresh: Mapping[str, Any], reference: Mapping[str, Any]) -> 
     parts = []
     for name in reference:
         a, b = fresh[name], reference[name]
+        if "config" in b and a["config"] != b["config"]:
+            keys = sorted(k for k in {*a["config"], *b["config"]}
+                          if a["config"].get(k) != b["config"].get(k))  # fmt: skip
+            changed = ", ".join(
+                f"{k} {b['config'].get(k)!r} -> {a['config'].get(k)!r}" for k in keys
+            )
+            parts.append(f"{name}: the run's config changed ({changed}): make a new record")
+            continue
         for key, what in (
             ("episode_returns", "training episode"),
             ("episode_lengths", "training episode length"),

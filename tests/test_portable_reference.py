@@ -40,6 +40,10 @@ def test_first_difference_names_where_two_records_part() -> None:
         in where
     )
     assert "ppo:" not in where.replace("gppo:", "")
+    changed["ppo"]["config"] = {**changed["ppo"]["config"], "epochs": 99}
+    where = first_difference(changed, reference)
+    assert where is not None
+    assert "ppo: the run's config changed (epochs " in where
 
 
 @pytest.mark.slow
