@@ -45,7 +45,7 @@ EventSink = Callable[[Event], None]
 class Executor(Protocol):
     def prepare(self) -> None:
         """Start, in the background, what the runs will need (called once the study has been
-        checked, before the runner opens its tracking store)."""
+        checked and the runner holds its lock, before anything is created in the store)."""
 
     def run(
         self, runs: Sequence[RunSpec], context: TrackingContext, events: EventSink

@@ -161,11 +161,19 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
     result = StudyResult()
     check_study(spec)
     check_arithmetic(spec, plan)
-    executor.prepare()
     states = state_policy(spec)
     parent = ParentRun(role_filter("study"), study_tags, spec.name)
+    # The executor starts what the runs need once the lock is held: a runner refused because
+    # another holds the study starts no worker processes (whose imports, cut short by the
+    # refused runner's exit, could write to its closed output).
     with study_session(
-        spec.tracking_uri, spec.name, Path(spec.output), "runner", parent, _end_running_cells
+        spec.tracking_uri,
+        spec.name,
+        Path(spec.output),
+        "runner",
+        parent,
+        _end_running_cells,
+        executor.prepare,
     ) as session:
         store, experiment_id = session.store, session.experiment_id
         grouped = cell_runs(store, experiment_id)
