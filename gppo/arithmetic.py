@@ -55,7 +55,7 @@ RESTARTED_VARIABLE = "GPPO_ARITHMETIC_RESTARTED"
 #: MKL's setting in native mode: conditional numerical reproducibility on the branch MKL picks
 #: for this CPU, so that results do not depend on the operands' memory alignment. Not STRICT
 #: (which also makes some routines independent of the thread count): runs train on one thread,
-#: and STRICT cost DDPG's updates a further ~5-25% on an AMD EPYC (reports/benchmarks.md).
+#: and DDPG trained 1.02-1.34x as fast without STRICT on an AMD EPYC (reports/benchmarks.md).
 NATIVE_MKL = "AUTO"
 
 #: NumPy 2.4's dispatched groups beyond x86-64-v3 (``numpy._core._multiarray_umath
