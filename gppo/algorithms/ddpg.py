@@ -1,6 +1,6 @@
 """Deep Deterministic Policy Gradient (Lillicrap et al. 2016), read top to bottom.
 
-Defaults follow the seed document ``001`` (Spinning Up's DDPG): replay buffer of 1M transitions,
+Defaults follow Spinning Up's DDPG: replay buffer of 1M transitions,
 target networks by Polyak averaging with rho 0.995, Gaussian exploration noise 0.1, 10k
 uniform-random start steps, 256x256 MLPs, Adam 1e-3 for actor and critic. Updates run every
 ``update_every`` env steps, one gradient step per env step (Spinning Up's schedule).

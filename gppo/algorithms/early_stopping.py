@@ -3,7 +3,7 @@
 Two rules, both with the usual threshold of ``1.5 * target_kl`` on the approximate KL
 ``E[(r - 1) - log r]`` between the policy that collected the rollout and the current one:
 
-- ``"rollout"`` (Spinning Up's PPO, the rule of the seed document on PPO): after each epoch the
+- ``"rollout"`` (Spinning Up's PPO): after each epoch the
   KL is measured over the *whole rollout*; once it exceeds the threshold, the policy takes no
   more steps in this update while the value function keeps training for all its epochs.
   One minibatch's KL is a noisy estimate of the policy's drift (64 samples of a heavy-tailed

@@ -1,6 +1,6 @@
-"""GPPO: PPO whose actor and critic are Deep Sigma-Point Processes (seed document ``000``).
+"""GPPO: PPO whose actor and critic are Deep Sigma-Point Processes (arXiv 2511.18214).
 
-The objective is the seed's ``L_GPPO``, written here as a loss to minimise::
+The objective is the paper's ``L_GPPO``, written here as a loss to minimise::
 
     loss = -E_t[min(r_t A_t, clip(r_t, 1-eps, 1+eps) A_t)]
            + c1 * E_t[-log p_dspp(V_target_t | s_t)]      # the value mixture's NLL
@@ -14,7 +14,7 @@ transitions ``N`` in the rollout, as GPyTorch's DeepPredictiveLogLikelihood divi
 Rollouts act with the mixture policy (a component per env and per step, likelihood noise
 included) from cached factorisations, and GAE uses one Thompson-style sample of the value
 mixture per state (or its mean, by option). Defaults are the authors' Walker2d settings, except
-the architecture (the seed's two separate DSPPs by default; the authors' shared trunk by
+the architecture (the paper's two separate DSPPs by default; the authors' shared trunk by
 option), the value-target normalisation without which the GP critic lags far behind the returns
 (its output scale starts at 1), and KL early stopping by the same rule as our PPO's (Spinning
 Up's: once the policy's KL over the whole rollout is above the limit, only the value side

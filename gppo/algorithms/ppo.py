@@ -1,6 +1,6 @@
 """Proximal Policy Optimisation (clip variant) with GAE, read top to bottom.
 
-Defaults follow the seed document ``001`` (Spinning Up's PPO): clip 0.2, GAE gamma 0.99 and
+Defaults follow Spinning Up's PPO: clip 0.2, GAE gamma 0.99 and
 lambda 0.97, KL early stopping at target 0.01 by Spinning Up's rule (the policy stops once its
 KL over the whole rollout exceeds 1.5x the target; the value function trains on), Adam 3e-4 for
 the policy and 1e-3 for the value function, 64x64 MLPs. The update is minibatch SGD over several

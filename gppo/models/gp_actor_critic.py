@@ -2,16 +2,16 @@
 
 Two architectures:
 
-- ``separate``: two DSPPs, as the seed describes: the policy maps ``obs -> hidden -> A`` and
-  the value ``obs -> hidden -> 1``, each with its own mixture weights.
+- ``separate``: two DSPPs, as the paper (arXiv 2511.18214) describes: the policy maps
+  ``obs -> hidden -> A`` and the value ``obs -> hidden -> 1``, each with its own mixture weights.
 - ``shared_trunk``: one trunk layer ``obs -> hidden`` feeding a policy head (``A`` GPs) and a
   value head (one GP) that share the mixture weights, as the authors' code did.
 
 Hidden layers have linear means, output layers constant means. Each output has a Gaussian
 likelihood: per-action-dim noise for the policy, one noise for the value; noises are
 ``1e-4 + softplus(raw)``, GPyTorch's ``GreaterThan(1e-4)``. The action distribution is the
-``Q``-component mixture of the seed's section 1 *with* the likelihood noise, and it is what is
-sampled, scored and regularised, so log-probabilities and samples agree.
+``Q``-component mixture of the paper's DSPP predictive *with* the likelihood noise, and it is
+what is sampled, scored and regularised, so log-probabilities and samples agree.
 """
 
 from __future__ import annotations
