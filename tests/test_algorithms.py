@@ -169,6 +169,18 @@ def test_wrong_override_type(name: str, kind: type, bad: Any) -> None:
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_number_is_refused_for_every_float_hyperparameter(
+    name: str, bad: float
+) -> None:
+    """A NaN passes every range check (``nan <= 0`` is false) and would train a NaN policy to
+    FINISHED; every float field, optional ones included, refuses it by name."""
+    for target in _fields_of_type(name, float):
+        with pytest.raises(UsageError, match=f"{target} must be a finite number"):
+            ALGORITHMS[name].make_config({target: bad})
+
+
+@pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("bad", ["wide", [16, "x"], 64])
 def test_wrong_widths_type(name: str, bad: Any) -> None:
     """A layer-widths field (``hidden``) must be a list of integers."""
