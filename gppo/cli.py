@@ -129,6 +129,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     out_dir = Path(args.out or f"runs/{args.algo}-{args.env}-{perturbation}-seed{args.seed}")
     check_writable(out_dir, "--out")
     folder = RunFolder(out_dir)
+    earlier = [] if args.resume else folder.earlier_run()
+    if earlier and not args.force:
+        raise UsageError(
+            f"--out {out_dir}: holds an earlier run ({', '.join(earlier)}): give another --out, "
+            f"--resume {out_dir} to continue it, or --force to replace it"
+        )
     resume_from = folder.load_state(f"--resume {args.resume}") if args.resume else None
     label = f"{args.algo} {plan.env.name} seed {args.seed}"
     where = f"from env step {resume_from['env_steps']:,} " if resume_from else ""
@@ -141,6 +147,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     checkpointing = Checkpointing(
         save if args.checkpoint_every else None, args.checkpoint_every or 1, 300.0, resume_from
     )
+    if earlier:  # --force, every check passed: the earlier run's files go, nothing else
+        folder.clear_earlier_run()
     output = execute(plan, RunHooks(progress=ProgressPrinter(label, budget)), checkpointing)
     for ev in output.evaluations:
         out.print(
@@ -568,6 +576,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="save the resumable training state to OUT/state.pt every N env steps (and every "
         "5 minutes); 0: never (default 50000)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the earlier run whose results or saved state are in --out (without it, "
+        "such a folder is refused)",
     )
     p.add_argument(
         "--resume",

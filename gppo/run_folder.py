@@ -47,6 +47,17 @@ class RunFolder:
     def options_path(self) -> Path:
         return self.path / "train_args.json"
 
+    def earlier_run(self) -> list[str]:
+        """The files of an earlier run in this folder (its results, its options, its saved
+        state), by name; empty when the folder holds none (or does not exist)."""
+        names = (*RESULT_FILES, self.options_path.name, self.state_path.name)
+        return [name for name in names if (self.path / name).exists()]
+
+    def clear_earlier_run(self) -> None:
+        """Remove the files of an earlier run (:meth:`earlier_run`), and nothing else."""
+        for name in self.earlier_run():
+            (self.path / name).unlink()
+
     def read_options(self, label: str) -> dict[str, Any]:
         """The options the run in this folder was started with.
 

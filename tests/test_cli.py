@@ -188,3 +188,26 @@ def test_tiny_successful_run(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert ckpt.env_steps == 256
     assert ckpt.config.rollout_steps == 64
     assert "gravity=0.5" in stdout
+
+
+def test_a_second_train_into_the_same_out_is_refused_unless_forced(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``train --out`` of a folder with an earlier run's results is refused in one line, the
+    results left byte for byte; ``--force`` replaces them with the new run's."""
+    out = tmp_path / "run"
+    argv = [
+        "train", "--algo", "ppo", "--env", "Pendulum-v1", "--steps", "128", "--num-envs", "2",
+        "--set", "rollout_steps=64", "--eval-episodes", "1", "--out", str(out),
+    ]  # fmt: skip
+    assert _run(argv, capsys)[0] == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, _, err = _run([*argv, "--seed", "1"], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1, err
+    assert f"--out {out}: holds an earlier run (checkpoint.pt" in err
+    assert "--force to replace it" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    code, _, err = _run([*argv, "--seed", "1", "--force"], capsys)
+    assert code == 0, err
+    assert json.loads((out / "run.json").read_text())["seed"] == 1
