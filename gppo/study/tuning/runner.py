@@ -144,8 +144,8 @@ def recover_stale(
     waits up to ``wait_s`` for recently killed ones; trials still beating belong to live
     workers elsewhere and are left alone. Then every trial run of this search that MLflow
     still shows RUNNING while its trial has ended (killed by a heartbeat just now, or
-    interrupted before its run could be closed) gets the trial's state. Returns how many
-    trials were failed.
+    interrupted before its run could be closed), and the run of every trial failed just now,
+    gets the trial's state. Returns how many trials were failed.
     """
 
     def running() -> list[FrozenTrial]:
@@ -161,15 +161,21 @@ def recover_stale(
             break
         time.sleep(0.5)
     states = {str(t.number): t.state.name for t in study.get_trials(deepcopy=False)}
-    open_runs = store.runs(
-        experiment_id, role_filter("trial", running=True, optuna_study=study.study_name)
-    )
-    for run in open_runs:
-        state = states.get(run_tag(run, "trial"), "FAIL")
-        if state in _MLFLOW_STATUS:
+    failed_now = {str(n) for n in before if states.get(str(n)) == "FAIL"}
+    # Runs still RUNNING, and the runs of the trials failed just now whatever MLflow shows: a
+    # worker killed after closing its run FINISHED but before Optuna heard the trial complete
+    # left a FINISHED run under a trial that Optuna has now failed.
+    runs = store.runs(experiment_id, role_filter("trial", optuna_study=study.study_name))
+    for run in runs:
+        trial = run_tag(run, "trial")
+        state = states.get(trial, "FAIL")
+        stale = run.info.status == "RUNNING" or (
+            trial in failed_now and run.info.status != _MLFLOW_STATUS["FAIL"]
+        )
+        if stale and state in _MLFLOW_STATUS:
             store.set_tags(run.info.run_id, {TRIAL_STATE: state})
             store.terminate(run.info.run_id, _MLFLOW_STATUS[state])
-    return sum(states.get(str(n)) == "FAIL" for n in before)
+    return len(failed_now)
 
 
 def check_tuning(job: TuningJob, export: Path | None = None) -> None:
