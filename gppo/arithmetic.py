@@ -179,11 +179,12 @@ def cpu_flags() -> set[str]:
 def cpu_model() -> str:
     """This CPU's model name (``/proc/cpuinfo``; the platform's processor string elsewhere)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.partition(":")[2].strip()
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
-        pass
+        lines = []
+    for line in lines:
+        if line.startswith("model name"):
+            return line.partition(":")[2].strip()
     return platform.processor() or platform.machine() or "unknown"
 
 

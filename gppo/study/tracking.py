@@ -94,18 +94,25 @@ def cell_tags(run: RunSpec, parent_run_id: str, provenance: Mapping[str, str]) -
     }
 
 
+def _under(prefix: str, values: Mapping[str, str]) -> dict[str, str]:
+    """``values`` as tags named ``<prefix><name>``."""
+    return {f"{prefix}{k}": v for k, v in values.items()}
+
+
+def _tags_under(run: Run, prefix: str) -> dict[str, str]:
+    """``run``'s tags named ``<prefix><name>``, by name (empty when it has none)."""
+    tags = run.data.tags
+    return {k.removeprefix(prefix): v for k, v in tags.items() if k.startswith(prefix)}
+
+
 def arithmetic_tags(described: Mapping[str, str]) -> dict[str, str]:
     """What decided a run's kernels (:func:`gppo.arithmetic.describe`): ``gppo.arithmetic.*``."""
-    return {f"{ARITHMETIC_PREFIX}{k}": v for k, v in described.items()}
+    return _under(ARITHMETIC_PREFIX, described)
 
 
 def run_arithmetic(run: Run) -> dict[str, str]:
     """The :func:`arithmetic_tags` of ``run``, by name (empty for runs recorded before them)."""
-    return {
-        k[len(ARITHMETIC_PREFIX) :]: v
-        for k, v in run.data.tags.items()
-        if k.startswith(ARITHMETIC_PREFIX)
-    }
+    return _tags_under(run, ARITHMETIC_PREFIX)
 
 
 def run_arithmetic_mode(run: Run) -> str:
@@ -115,16 +122,12 @@ def run_arithmetic_mode(run: Run) -> str:
 
 def numerics_tags(numerics: Mapping[str, str]) -> dict[str, str]:
     """How a run computed where the machine decides (bfloat16 or float32 products)."""
-    return {f"{NUMERICS_PREFIX}{k}": v for k, v in numerics.items()}
+    return _under(NUMERICS_PREFIX, numerics)
 
 
 def run_numerics(run: Run) -> dict[str, str]:
     """The :func:`numerics_tags` of ``run``, by name (empty for runs recorded before them)."""
-    return {
-        k[len(NUMERICS_PREFIX) :]: v
-        for k, v in run.data.tags.items()
-        if k.startswith(NUMERICS_PREFIX)
-    }
+    return _tags_under(run, NUMERICS_PREFIX)
 
 
 def tuning_tags(
