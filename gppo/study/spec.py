@@ -80,7 +80,6 @@ EXECUTOR_KINDS = ("local", "ray")
 #: MLflow 3.13 (docs/design.md), so they are refused here rather than when the runner starts.
 TRACKING_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql", "http", "https", "databricks")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
-_LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,59}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -115,12 +114,7 @@ class AlgorithmSpec(Section):
     @field_validator("label")
     @classmethod
     def _safe_label(cls, label: str | None) -> str | None:
-        if label is not None and not _LABEL.fullmatch(label):
-            raise ValueError(
-                "must be 1-60 letters, digits, '_', '-' or '.', starting with a letter or a "
-                f"digit (it names runs and table rows), got {label!r}"
-            )
-        return label
+        return None if label is None else _identifier(label, 60, "runs and table rows")
 
     @property
     def key(self) -> str:
@@ -435,12 +429,7 @@ class StudySpec(Section):
     @field_validator("name")
     @classmethod
     def _safe_name(cls, name: str) -> str:
-        if not _NAME.fullmatch(name):
-            raise ValueError(
-                f"must be 1-100 letters, digits, '_', '-' or '.', starting with a letter or a "
-                f"digit (it names a folder and an MLflow experiment), got {name!r}"
-            )
-        return name
+        return _identifier(name, 100, "a folder and an MLflow experiment")
 
     @field_validator("tracking")
     @classmethod
@@ -545,6 +534,17 @@ class StudySpec(Section):
         if self.tracking is not None:
             return self.tracking
         return f"sqlite:///{(self.output / 'mlflow.db').resolve().as_posix()}"
+
+
+def _identifier(value: str, limit: int, names: str) -> str:
+    """``value`` if it is 1 to ``limit`` letters, digits, ``_ - .`` starting with a letter or a
+    digit (it names ``names``: files, runs, rows); else a ValueError saying so."""
+    if _NAME.fullmatch(value) and len(value) <= limit:
+        return value
+    raise ValueError(
+        f"must be 1-{limit} letters, digits, '_', '-' or '.', starting with a letter or a "
+        f"digit (it names {names}), got {value!r}"
+    )
 
 
 def _check_listed(env_id: str, env_ids: list[str], where: Loc) -> None:
