@@ -163,7 +163,7 @@ def test_the_cis_are_the_seeded_stratified_bootstrap_of_the_runs() -> None:
             ("a", WALKER, "worst"): np.array(WORST),
             ("a", WALKER, "grid_mean"): np.array(GRID_MEAN),
         },
-        lambda s: np.stack([stats.iqm(s, 0), s.mean(axis=0)]),
+        lambda s: np.stack([stats.iqm(s, 1), s.mean(axis=1)], axis=1),
         reps=SETTINGS.reps,
         seed=SETTINGS.seed,
         label="grid/a/",

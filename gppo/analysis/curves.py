@@ -56,7 +56,7 @@ def curve_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFrame:
         filled = {t: pd.DataFrame(m.T).bfill().to_numpy(float).T for t, m in columns.items()}
         estimates = stats.grouped_estimates(
             filled,
-            lambda s: stats.iqm(s, 0)[None],
+            lambda s: stats.iqm(s, 1)[:, None],
             reps=min(settings.curve_reps, settings.reps),
             seed=settings.seed,
             label=f"curve/{metric}/{algorithm}/",

@@ -86,8 +86,9 @@ def grid_tasks(frames: StudyFrames) -> list[Task]:
 
 
 def _statistics(s: np.ndarray) -> np.ndarray:
-    """``(runs, columns) -> (2, columns)``: the IQM and the mean over runs (:data:`GRID_STATS`)."""
-    return np.stack([stats.iqm(s, 0), s.mean(axis=0)])
+    """``(batch, runs, columns) -> (batch, 2, columns)``: the IQM and the mean over runs
+    (:data:`GRID_STATS`)."""
+    return np.stack([stats.iqm(s, 1), s.mean(axis=1)], axis=1)
 
 
 def _most_frequent(points: Sequence[str], order: Sequence[str]) -> tuple[str, int]:

@@ -58,12 +58,12 @@ TAIL = ""
 
 
 def _cell_stats(gammas: np.ndarray) -> Stats:
-    """``(runs, columns) -> (4, columns)``: IQM, mean, median over runs, and the optimality
-    gap to each column's ``gamma`` (meaningful only where the best return is known)."""
+    """``(batch, runs, columns) -> (batch, 4, columns)``: IQM, mean, median over runs, and the
+    optimality gap to each column's ``gamma`` (meaningful only where the best return is known)."""
 
     def statistics(s: np.ndarray) -> np.ndarray:
-        gap = gammas - np.minimum(s, gammas).mean(axis=0)
-        return np.stack([stats.iqm(s, 0), s.mean(axis=0), np.median(s, axis=0), gap])
+        gap = gammas - np.minimum(s, gammas).mean(axis=1)
+        return np.stack([stats.iqm(s, 1), s.mean(axis=1), np.median(s, axis=1), gap], axis=1)
 
     return statistics
 
@@ -163,13 +163,15 @@ def aggregate_estimates(
     names = ["median", "iqm", "mean"] + (["og"] if matrix.known else [])
 
     def statistics(s: np.ndarray) -> np.ndarray:
+        """``(batch, runs, tasks) -> (batch, len(names) + len(PROFILE_TAUS))``."""
         values = [
             stats.aggregate_median(s),
-            float(stats.iqm(s)),
+            stats.pooled_iqm(s),
             stats.aggregate_mean(s),
             stats.optimality_gap(s),
         ]
-        return np.concatenate([values[: len(names)], stats.score_profile(s, PROFILE_TAUS)])
+        metrics = np.stack(values[: len(names)], axis=1)
+        return np.concatenate([metrics, stats.score_profile(s, PROFILE_TAUS)], axis=1)
 
     rows, profile = [], []
     for algorithm in frames.algorithms if matrix.tasks else ():
@@ -211,6 +213,11 @@ def aggregate_estimates(
     )
 
 
+def _with_mean(per_task: np.ndarray) -> np.ndarray:
+    """``(batch, tasks) -> (batch, tasks + 1)``: the mean over tasks appended."""
+    return np.concatenate([per_task, per_task.mean(axis=1, keepdims=True)], axis=1)
+
+
 def improvement_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFrame:
     """P(X > Y) of final scores for each pair of algorithms, per task and averaged over the
     tasks both have runs of (rliable's probability of improvement), with CIs."""
@@ -224,7 +231,7 @@ def improvement_estimates(frames: StudyFrames, settings: Settings) -> pd.DataFra
             continue
         est = stats.interval_estimates(
             (matrix.scores[x], matrix.scores[y]),
-            lambda a, b: np.append(p := stats.improvement_probabilities(a, b), p.mean()),
+            lambda a, b: _with_mean(stats.improvement_probabilities(a, b)),
             reps=settings.reps,
             seed=settings.seed,
             label=f"improvement/{x}/{y}",
