@@ -54,6 +54,16 @@ name: quickstart
 seeds: 3
 
 algorithms:
+  # DDPG first: a worker takes the cells in plan order (seed by seed, algorithm by algorithm), and
+  # DDPG's cells are the longest, so starting them first leaves the short ones to fill the gaps.
+  - name: ddpg
+    overrides:
+      # 5k uniform-random steps instead of 10k: more of a short budget goes to learning.
+      start_steps: 5000
+      # 64x64 networks instead of 256x256: InvertedPendulum needs no more, and DDPG's one
+      # gradient step per env step then costs less than half as much on a CPU without matrix
+      # units (the 256x256 cells took 3.5 min each on a 2-core AMD EPYC with AVX2).
+      hidden: [64, 64]
   - name: gppo
     # Suited to a 1-D action task (docs/design.md): a critic hidden width of 8 rather than act_dim = 1
     # (a single GP bottleneck), the default 128 inducing points (64 left two of three seeds
@@ -69,10 +79,6 @@ algorithms:
       gae_lambda: 0.95
   - name: ppo
     # Defaults: 64x64 tanh MLPs, 8 envs x 256 steps, normalised observations and value targets.
-  - name: ddpg
-    overrides:
-      # 5k uniform-random steps instead of 10k: more of a short budget goes to learning.
-      start_steps: 5000
 
 environments:
   - id: InvertedPendulum-v5
@@ -84,9 +90,9 @@ perturbations:
   evaluate: [nominal, gravity=0.5, gravity=1.5]
 
 evaluation:
-  episodes: 20
+  episodes: 10            # a balanced pole scores 1000 in every episode: 10 tell as much as 20
   every: 10000            # evaluations at 10k, 20k, 30k, 40k steps: robustness curves
-  periodic_episodes: 5
+  periodic_episodes: 3
   deterministic: true
 
 # Each run saves its resumable training state to <output>/states every 50k env steps or 5

@@ -890,8 +890,11 @@ def test_quickstart_study() -> None:
     assert spec.seeds == (0, 1, 2)
     assert spec.perturbations.train == ("nominal",)
     assert spec.perturbations.evaluate == ("nominal", "gravity=0.5", "gravity=1.5")
-    assert spec.evaluation.episodes == 20
+    assert spec.evaluation.episodes == 10
     assert spec.executor == LocalExecutor(kind="local", workers=2)
+    # DDPG's cells, the longest, come first in each seed's turn.
+    assert [run.algorithm for run in plan.runs[:3]] == ["ddpg", "gppo", "ppo"]
+    assert next(run for run in plan.runs if run.algorithm == "ddpg").config["hidden"] == (64, 64)
     gppo = next(run for run in plan.runs if run.algorithm == "gppo")
     assert gppo.config["value_hidden"] == (8,)
     assert gppo.config["num_inducing"] == 128
