@@ -1,4 +1,5 @@
-"""CI and developer sessions. ``nox`` alone runs ``tests``; CI runs ``tests lint typecheck``.
+"""CI and developer sessions. ``nox`` alone runs ``tests``; CI runs ``lint ci`` (``ci`` is
+``typecheck`` and ``tests`` in one environment).
 
 Every install goes through ``constraints.txt`` so sessions get exactly the pinned stack.
 ``image`` (not run by default or by CI) builds the Dockerfile with buildah and tests the image.
@@ -34,12 +35,32 @@ def install_project(session: nox.Session, *groups: str) -> None:
     session.install(*CONSTRAINTS, "-e", ".", *extra)
 
 
+def run_tests(session: nox.Session) -> None:
+    """pytest on one xdist worker per core, each test module kept on one worker
+    (tests/conftest.py); the session's extra arguments go to pytest."""
+    session.run("pytest", "-n", "auto", "--dist", "loadgroup", *session.posargs)
+
+
+def run_typecheck(session: nox.Session) -> None:
+    """mypy --strict over the package (its settings are pyproject.toml's)."""
+    session.run("mypy")
+
+
+@nox.session(python=PYTHON)
+def ci(session: nox.Session) -> None:
+    """What CI runs, with ``lint``: mypy, then the test suite, in one environment, so that the
+    whole stack (torch, MLflow, Ray, ...) is installed once rather than once per session. Extra
+    arguments go to pytest."""
+    install_project(session, "test", "typecheck")
+    run_typecheck(session)
+    run_tests(session)
+
+
 @nox.session(python=PYTHON)
 def tests(session: nox.Session) -> None:
-    """The test suite (CPU, minutes), on one pytest-xdist worker per core, each test module
-    kept on one worker (tests/conftest.py). Extra arguments go to pytest."""
+    """The test suite (CPU, minutes). Extra arguments go to pytest."""
     install_project(session, "test")
-    session.run("pytest", "-n", "auto", "--dist", "loadgroup", *session.posargs)
+    run_tests(session)
 
 
 @nox.session(python=PYTHON)
@@ -55,7 +76,7 @@ def lint(session: nox.Session) -> None:
 def typecheck(session: nox.Session) -> None:
     """mypy --strict over the package."""
     install_project(session, "typecheck")
-    session.run("mypy")
+    run_typecheck(session)
 
 
 @nox.session(python=PYTHON)

@@ -16,7 +16,12 @@ def test_ci_runs_the_readme_test_command_verbatim() -> None:
     readme = (ROOT / "README.md").read_text()
     section = readme.split("Install and pass the tests", 1)[1]
     test_command = _blocks(section)[0].strip()
-    assert "nox -s tests lint typecheck" in test_command
+    assert "nox -s lint ci" in test_command
+    # The ci session is the type check and the tests, in one environment.
+    noxfile = (ROOT / "noxfile.py").read_text()
+    body = noxfile.split("def ci(", 1)[1].split("\n@nox.session", 1)[0]
+    assert "run_typecheck(session)" in body
+    assert "run_tests(session)" in body
     ci_lines = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert test_command in ci_lines
 
