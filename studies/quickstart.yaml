@@ -1,7 +1,7 @@
 # quickstart: GPPO, PPO and DDPG on InvertedPendulum-v5, 3 seeds, evaluated under three gravities.
 #
 #     gppo-study plan studies/quickstart.yaml     # the 9 runs, nothing started
-#     gppo-study run studies/quickstart.yaml      # about 6 minutes on 2 CPU cores
+#     gppo-study run studies/quickstart.yaml      # about 5 minutes on 2 CPU cores
 #
 # A study file is data only: YAML tags (!!python/..., !anything) are refused, unknown keys are
 # errors, and every value is checked against the engine when the file is loaded, so a typo fails
@@ -39,15 +39,15 @@
 # runs already finished with the same hash, so editing one algorithm's overrides reruns only its
 # runs.
 #
-# Sizing, measured on this project's 2-core machine (seed 0, one torch thread per run, 50k steps,
-# 3 x 20 final evaluation episodes; the periodic evaluations below add about half as much again):
-#   PPO   ~9 s training (~5,800 steps/s) + ~4 s evaluation   -> returns 1000 under all 3 gravities
-#   GPPO ~40 s training with 128 inducing points + ~8 s evaluation; deterministic evaluation at
-#        50k steps, seeds 0-2, measured by direct runs: 814, 1000, 1000
-#   DDPG ~116 s training (~430 steps/s: one gradient step per env step) + ~11 s evaluation
-# About 9 CPU-minutes for the 9 runs; with 2 workers the DDPG runs set the pace and the study
-# ends after about 5-6 minutes, inside the 10-minute target with room for start-up and tracking.
-# Why not 30k steps: there GPPO was still near 170 (it first reaches ~900 at ~40k, docs/design.md).
+# Sizing, measured on a 2-core AMD EPYC with AVX2 and no matrix units (Zen 3), 2 workers, one
+# torch thread per run, 50k steps, this file's evaluations (reports/benchmarks.md):
+#   DDPG  98-114 s a cell with 64x64 networks (~570 env steps/s: one gradient step per env step;
+#         at 256x256, 3.5 min a cell)
+#   GPPO  56-67 s a cell with 128 inducing points
+#   PPO   21-22 s a cell
+# About 9.5 CPU-minutes for the 9 runs; the study took 5 min 0 s, every final return 1000 under
+# all three gravities. Why not 30k or 40k steps: GPPO's periodic evaluations at 41k steps were
+# 215 / 989 / 510 (seeds 0-2); it reaches 1000 only in the last 9k (docs/design.md).
 
 name: quickstart
 
