@@ -8,12 +8,13 @@ unclipped sample it stored; or, by option, passed on as they are.
 
 from __future__ import annotations
 
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from gppo.choices import ActionHandling
 from gppo.envs.normalization import ObservationNormalizer
 
 
@@ -25,17 +26,6 @@ class Policy(Protocol):
         ...
 
     def eval(self) -> nn.Module: ...
-
-
-#: How a policy's actions reach the env:
-#: ``scaled`` (ours): the policy acts in the canonical box ``[-1, 1]^d``, mapped affinely onto
-#: the env's ``[low, high]`` and clipped there;
-#: ``clipped`` (Stable-Baselines3's PPO): the policy acts in the env's own units, clipped to
-#: ``[low, high]`` (on a box other than ``[-1, 1]``, such as Humanoid-v5's ``[-0.4, 0.4]``, a
-#: unit-std start clips most actions);
-#: ``raw`` (the GPPO authors' code): the env's own units, unclipped (MuJoCo clamps the force,
-#: while the control cost sees the unclipped value).
-ActionHandling = Literal["scaled", "clipped", "raw"]
 
 
 class ActionScaler:

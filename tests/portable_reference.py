@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from gppo.algorithms.registry import hashed_config
+from gppo.algorithms.catalogue import hashed_config
 
 #: The runs of the record: algorithm -> ``gppo-study train`` options. A few thousand Hopper-v5
 #: steps each, large enough that every algorithm updates its networks many times (DDPG's

@@ -25,6 +25,7 @@ PACKAGE = Path(gppo.__file__).resolve().parent
 ENGINE_DIRS = ("envs", "models", "algorithms")
 ENGINE_FILES = (
     "agent.py",
+    "choices.py",
     "arithmetic.py",
     "evaluation.py",
     "checkpoint.py",

@@ -22,7 +22,8 @@ import torch
 from torch import Tensor
 
 from gppo.algorithms import gppo as gppo_algorithm
-from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
+from gppo.algorithms.gppo import build_modules, gppo_loss
+from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.presets import preset_overrides
 from gppo.models.gp_actor_critic import GPActorCritic
 from gppo.models.reference import AuthorsReference, authors_sample

@@ -13,7 +13,8 @@ import torch
 from gppo.agent import ActionScaler
 from gppo.algorithms import Budget, get_algorithm, ppo, train
 from gppo.algorithms.failing_stop import FailingRunStop
-from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss, gppo_value_loss
+from gppo.algorithms.gppo import build_modules, gppo_loss, gppo_value_loss
+from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.training_state import STATE_FORMAT, check_resumable, header
 from gppo.algorithms.value_scale import ValueScale
 from gppo.envs import EnvSpec

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from gppo.algorithms.buffers import Minibatch, ReplayTransitions
-from gppo.algorithms.ddpg import DDPGConfig, build_modules, update_step
+from gppo.algorithms.ddpg import build_modules, update_step
+from gppo.algorithms.ddpg_config import DDPGConfig
 from gppo.algorithms.losses import clipped_surrogate, ppo_terms_and_grads
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import clip_grad_norm, flatten_parameters

@@ -1,5 +1,6 @@
-"""The CLI answers without the heavy libraries: ``--help``, ``--version``, a bad argument and a
-study file that cannot be read as one import neither torch nor MLflow nor the statistics.
+"""The CLI answers without the heavy libraries: ``--help``, ``--version``, a bad argument, a
+study file that cannot be read as one and a study file whose fields are wrong import neither
+torch nor MLflow nor the statistics.
 
 Held by the modules a fresh interpreter has loaded after each answer, not by a timing (a busy
 machine would make a timing fail; an import that slipped back in fails this on any machine).
@@ -29,6 +30,31 @@ for argv in cases:
     heavy = sorted(m for m in json.loads(sys.argv[2]) if m in sys.modules)
     print(json.dumps({"argv": argv, "code": code, "heavy": heavy}), flush=True)
 """
+
+
+def _study(
+    algorithms: str = "[{name: ppo, overrides: {rollout_steps: 64}}]",
+    environments: str = "[{id: InvertedPendulum-v5, steps: 1000}]",
+    perturbations: str = "{train: [nominal], evaluate: [nominal]}",
+    extra: str = "",
+) -> str:
+    """A valid study file's text, with any one section replaced (or one ``extra`` added)."""
+    return (
+        f"name: s\nseeds: 1\nalgorithms: {algorithms}\nenvironments: {environments}\n"
+        f"perturbations: {perturbations}\n{extra}"
+    )
+
+
+#: Study files each wrong in one field, as a user's typo makes them.
+WRONG_FIELDS = (
+    _study(extra="colour: blue\n"),  # an unknown section
+    _study(algorithms="[{name: sac}]"),  # an unknown algorithm
+    _study(algorithms="[{name: ppo, overrides: {rollout_step: 64}}]"),  # an unknown hyperparameter
+    _study(algorithms="[{name: gppo, overrides: {num_inducing: many}}]"),  # of the wrong type
+    _study(algorithms="[{name: ddpg, overrides: {gamma: 1.5}}]"),  # out of its range
+    _study(environments="[{id: Walker3d-v5, steps: 1000}]"),  # an env Gymnasium does not know
+    _study(perturbations="{train: [gravity=sideways], evaluate: [nominal]}"),  # not a perturbation
+)
 
 
 def _answers(cases: list[list[str]]) -> list[dict[str, object]]:
@@ -62,6 +88,10 @@ def test_help_version_bad_arguments_and_unreadable_study_files_import_nothing_he
     ]
     for command in ("run", "plan", "status", "report", "tune"):
         cases += [[command, missing], [command, str(not_yaml)], [command, str(a_list)]]
+    for i, text in enumerate(WRONG_FIELDS):
+        study = tmp_path / f"wrong-{i}.yaml"
+        study.write_text(text)
+        cases += [[command, str(study)] for command in ("run", "plan", "status", "report")]
     answers = _answers(cases)
     assert [a["argv"] for a in answers] == cases  # every case answered, none raised
     for answer in answers:
@@ -71,11 +101,11 @@ def test_help_version_bad_arguments_and_unreadable_study_files_import_nothing_he
 
 
 def test_the_probe_sees_a_heavy_import(tmp_path: Path) -> None:
-    """The check can fail: a command that goes on to validate a study imports the engine."""
+    """The check can fail: planning a valid study imports the engine."""
     study = tmp_path / "study.yaml"
-    study.write_text("name: s\nseeds: 1\nalgorithms: [{name: ppo}]\nenvironments: []\n")
+    study.write_text(_study())
     (answer,) = _answers([["plan", str(study)]])
-    assert answer["code"] == 2
+    assert answer["code"] == 0
     assert "torch" in answer["heavy"]  # type: ignore[operator]
 
 

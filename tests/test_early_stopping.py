@@ -20,7 +20,7 @@ from gppo.algorithms import ppo as ppo_alg
 from gppo.algorithms.buffers import Minibatch, epoch_minibatches
 from gppo.algorithms.early_stopping import KLStop, approx_kl
 from gppo.algorithms.losses import gaussian_policy_log_probs, ppo_terms_and_grads
-from gppo.algorithms.ppo import PPOConfig
+from gppo.algorithms.ppo_config import PPOConfig
 from gppo.algorithms.value_scale import ValueScale
 from gppo.models.flat import clip_grad_norm, flatten_parameters, flatten_tensors
 from gppo.models.gp_actor_critic import GPActorCritic

@@ -9,7 +9,8 @@ import pytest
 import torch
 from torch import Tensor
 
-from gppo.algorithms.gppo import GPPOConfig, build_modules, gppo_loss
+from gppo.algorithms.gppo import build_modules, gppo_loss
+from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.errors import NumericalError
 from gppo.models.dspp import InverseCholeskyFactor, KernelMarginals, SigmaPointLayer
 from gppo.models.gp_actor_critic import GPActorCritic, Mixture

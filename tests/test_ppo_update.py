@@ -17,7 +17,7 @@ import torch
 from gppo.algorithms import ppo as ppo_alg
 from gppo.algorithms.buffers import epoch_minibatches
 from gppo.algorithms.losses import clipped_surrogate
-from gppo.algorithms.ppo import PPOConfig
+from gppo.algorithms.ppo_config import PPOConfig
 from gppo.algorithms.value_scale import ValueScale
 from gppo.models.flat import flatten_parameters
 from gppo.models.mlp import GaussianPolicy, ValueNet, gaussian_entropy, gaussian_log_prob

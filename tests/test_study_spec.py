@@ -17,7 +17,7 @@ from rich.console import Console
 
 from gppo.algorithms import get_algorithm
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.registry import hashed_config
+from gppo.algorithms.catalogue import hashed_config
 from gppo.envs import parse_perturbation
 from gppo.errors import UsageError
 from gppo.study import (

@@ -21,9 +21,9 @@ import torch
 from torch import Tensor, nn
 
 from gppo.agent import ActionScaler, Agent
-from gppo.algorithms import config_checks as checks
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
+from gppo.algorithms.ddpg_config import DDPGConfig
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.training_state import Checkpointing, EnvRun, RunParts, start_checkpointer
@@ -32,53 +32,9 @@ from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_d
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
-from gppo.models.matmul_precision import MatmulArithmetic, products_in
+from gppo.models.matmul_precision import products_in
 from gppo.models.matmul_precision import resolve as resolve_arithmetic
-from gppo.models.mlp import Activation, DeterministicActor, QNet
-
-
-@dataclass(frozen=True)
-class DDPGConfig:
-    """DDPG's hyperparameters; every field can be overridden by name."""
-
-    buffer_size: int = 1_000_000
-    batch_size: int = 100
-    gamma: float = 0.99
-    polyak: float = 0.995
-    """rho in ``theta_targ <- rho * theta_targ + (1 - rho) * theta``."""
-    policy_lr: float = 1e-3
-    q_lr: float = 1e-3
-    exploration_noise: float = 0.1
-    start_steps: int = 10_000
-    """Env steps of uniform-random actions before the actor takes over."""
-    update_after: int = 1_000
-    """Env steps collected before the first update."""
-    update_every: int = 50
-    """Env steps between update phases; each phase takes ``update_every`` gradient steps."""
-    hidden: tuple[int, ...] = (256, 256)
-    activation: Activation = "relu"
-    normalize_obs: bool = False
-    report_every: int = 1_000
-    """Env steps between progress reports."""
-    update_matmuls: MatmulArithmetic = "float32"
-    """Arithmetic of the update's matrix products (``gppo.models.matmul_precision``):
-    ``"bfloat16"`` rounds their inputs to bfloat16 for the CPU's matrix units (float32
-    accumulation; ~1.25x end to end on Walker2d-v5 here), ``"float32"`` never does, ``"auto"``
-    takes bfloat16 where the CPU has those units. Acting is float32 either way. The default is
-    float32: bfloat16 moves the weight gradients by up to ~8% of their norm, and its effect on
-    learning has not been measured yet. Recorded with the run (``TrainResult.numerics``)."""
-
-    def __post_init__(self) -> None:
-        for name in ("buffer_size", "batch_size", "update_every", "report_every"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"ddpg: {name} must be positive, got {getattr(self, name)}")
-        if not 0 <= self.polyak < 1:
-            raise ValueError(f"ddpg: polyak must be in [0, 1), got {self.polyak}")
-        checks.non_negative("ddpg", self, ("start_steps", "update_after", "exploration_noise"))
-        checks.positive("ddpg", self, ("policy_lr", "q_lr"))
-        checks.widths("ddpg", self, ("hidden",))
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"ddpg: gamma must be in (0, 1], got {self.gamma}")
+from gppo.models.mlp import DeterministicActor, QNet
 
 
 def build_modules(config: DDPGConfig, obs_dim: int, act_dim: int) -> dict[str, nn.Module]:

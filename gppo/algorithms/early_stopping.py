@@ -16,11 +16,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
 
 from torch import Tensor
 
-KLStopRule = Literal["rollout", "minibatch"]
+from gppo.choices import KLStopRule
 
 KL_LIMIT_FACTOR = 1.5
 """The threshold is this many times ``target_kl`` (Spinning Up and SB3 both use 1.5)."""

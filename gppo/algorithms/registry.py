@@ -1,18 +1,14 @@
 """The algorithms by name, and the one entry point that trains any of them.
 
-An entry bundles a frozen config class, a ``train`` function and a ``build_modules`` function
-(used to rebuild networks from a checkpoint). Overrides are validated against the config's
-fields: an unknown name or a value of the wrong type is a :class:`UsageError`.
+An entry bundles an algorithm's config (``gppo.algorithms.catalogue``, where overrides are
+checked against the config's fields: an unknown name or a value of the wrong type is a
+:class:`UsageError`), a ``train`` function and a ``build_modules`` function (used to rebuild
+networks from a checkpoint).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import difflib
-import math
 import os
-import types
-import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +19,7 @@ from torch import nn
 from gppo.agent import Policy
 from gppo.algorithms import ddpg, gppo, ppo
 from gppo.algorithms.budget import Budget
+from gppo.algorithms.catalogue import CONFIGS, ConfigEntry, config_entry
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.training_state import Checkpointing
@@ -34,87 +31,21 @@ BuildFn = Callable[[Any, int, int], dict[str, nn.Module]]
 
 
 @dataclass(frozen=True)
-class AlgorithmEntry:
-    """One registered algorithm.
+class AlgorithmEntry(ConfigEntry):
+    """One registered algorithm: its config (:class:`~gppo.algorithms.catalogue.ConfigEntry`)
+    and what trains it.
 
     Attributes:
-        name: registry key (``ppo``).
-        config_cls: its frozen config dataclass.
         train: ``train(config, env, seed, budget, callback, device, checkpointing)
             -> TrainResult``.
         build_modules: ``build_modules(config, obs_dim, act_dim) -> {name: module}``.
         make_policy: the acting network from the modules (PPO's ``policy``, DDPG's ``actor``,
             GPPO's model wrapped with its rollout cache).
-        default_num_envs: parallel envs when the caller does not say.
     """
 
-    name: str
-    config_cls: type[Any]
     train: TrainFn
     build_modules: BuildFn
     make_policy: Callable[[dict[str, nn.Module]], Policy]
-    default_num_envs: int
-
-    def make_config(self, overrides: Mapping[str, Any] | None = None) -> Any:
-        """The default config with ``overrides`` applied and checked."""
-        overrides = dict(overrides or {})
-        fields = {f.name: f for f in dataclasses.fields(self.config_cls)}
-        hints = typing.get_type_hints(self.config_cls)
-        values: dict[str, Any] = {}
-        for key, value in overrides.items():
-            if key not in fields:
-                close = difflib.get_close_matches(key, list(fields), n=3)
-                hint = f"; did you mean {', '.join(close)}?" if close else ""
-                raise UsageError(f"{self.name} has no hyperparameter {key!r}{hint}")
-            values[key] = _coerce(f"{self.name}.{key}", value, hints[key])
-        try:
-            return self.config_cls(**values)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
-
-
-def _coerce(where: str, value: Any, hint: Any) -> Any:
-    """Check ``value`` against a config field's type, converting lists to tuples and ints to
-    floats where the field wants them; anything else of the wrong type is a UsageError."""
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin in (types.UnionType, typing.Union):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in (a for a in args if a is not type(None)):
-            try:
-                return _coerce(where, value, arg)
-            except UsageError as err:
-                errors.append(str(err))
-        raise UsageError(errors[0])
-    if origin is typing.Literal:
-        if value not in args:
-            raise UsageError(f"{where} must be one of {', '.join(map(repr, args))}, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise UsageError(f"{where} must be a list, got {value!r}")
-        return tuple(_coerce(where, v, args[0]) for v in value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise UsageError(f"{where} must be true or false, got {value!r}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise UsageError(f"{where} must be an integer, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise UsageError(f"{where} must be a number, got {value!r}")
-        if not math.isfinite(value):  # a NaN passes every range check, and trains a NaN policy
-            raise UsageError(f"{where} must be a finite number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise UsageError(f"{where} must be a string, got {value!r}")
-        return value
-    raise UsageError(f"{where}: unsupported field type {hint}")
 
 
 def _module(name: str) -> Callable[[dict[str, nn.Module]], Policy]:
@@ -124,33 +55,24 @@ def _module(name: str) -> Callable[[dict[str, nn.Module]], Policy]:
     return pick
 
 
+def _entry(
+    name: str, train: TrainFn, build: BuildFn, policy: Callable[[dict[str, nn.Module]], Policy]
+) -> AlgorithmEntry:
+    config = CONFIGS[name]
+    return AlgorithmEntry(name, config.config_cls, config.default_num_envs, train, build, policy)
+
+
 ALGORITHMS: dict[str, AlgorithmEntry] = {
-    "ppo": AlgorithmEntry("ppo", ppo.PPOConfig, ppo.train, ppo.build_modules, _module("policy"), 8),
-    "ddpg": AlgorithmEntry(
-        "ddpg", ddpg.DDPGConfig, ddpg.train, ddpg.build_modules, _module("actor"), 1
-    ),
-    "gppo": AlgorithmEntry(
-        "gppo", gppo.GPPOConfig, gppo.train, gppo.build_modules, gppo.make_policy, 8
-    ),
+    "ppo": _entry("ppo", ppo.train, ppo.build_modules, _module("policy")),
+    "ddpg": _entry("ddpg", ddpg.train, ddpg.build_modules, _module("actor")),
+    "gppo": _entry("gppo", gppo.train, gppo.build_modules, gppo.make_policy),
 }
-
-
-def hashed_config(name: str, config: Mapping[str, Any]) -> dict[str, Any]:
-    """``config`` (a resolved config of algorithm ``name`` as a dict) as a run's content hash
-    covers it: without the fields its config class added after runs had been recorded
-    (``ADDED_LATER``) where they hold the value that computes as those runs did."""
-    later: Mapping[str, Any] = getattr(get_algorithm(name).config_cls, "ADDED_LATER", {})
-    return {k: v for k, v in config.items() if not (k in later and later[k] == v)}
 
 
 def get_algorithm(name: str) -> AlgorithmEntry:
     """The registered algorithm called ``name``; a UsageError lists the known ones."""
-    try:
-        return ALGORITHMS[name]
-    except KeyError:
-        raise UsageError(
-            f"unknown algorithm {name!r} (known: {', '.join(sorted(ALGORITHMS))})"
-        ) from None
+    config_entry(name)  # the one message for an unknown name
+    return ALGORITHMS[name]
 
 
 def check_device(device: str) -> None:

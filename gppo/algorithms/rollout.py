@@ -5,19 +5,20 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
-from gppo.agent import ActionHandling, ActionScaler, Agent
+from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
 from gppo.algorithms.failing_stop import FailingRunStop
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.training_state import Checkpointer, EnvRun
+from gppo.choices import ActionHandling, Truncation
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
@@ -27,9 +28,6 @@ from gppo.envs.normalization import ObservationNormalizer
 PolicyStep = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
 #: ``(B, obs_dim)`` normalised obs -> values ``(B,)`` in return units.
 ValueFn = Callable[[Tensor], Tensor]
-#: What a time-limit truncation is worth: the value of the episode's last state (``bootstrap``,
-#: the textbook choice: the episode was cut, not ended) or nothing (``terminate``).
-Truncation = Literal["bootstrap", "terminate"]
 
 
 class EnvLoop(EnvRun):

@@ -38,17 +38,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gppo.choices import CovarianceKind, LinearMeanInit
 from gppo.errors import NumericalError
 from gppo.models.matmul_precision import ResolvedArithmetic, products_in
 
 log = logging.getLogger(__name__)
 
 MeanKind = Literal["linear", "constant"]
-#: A linear mean's initial weights: ``scaled`` (ours: ``randn / sqrt(d)``, bias 0, so a hidden
-#: layer's mean starts at the inputs' scale whatever their number) or ``gpytorch``
-#: (``gpytorch.means.LinearMean``'s: weights and bias both ``randn``).
-LinearMeanInit = Literal["scaled", "gpytorch"]
-CovarianceKind = Literal["mean_field", "full"]
 
 
 def _inv_softplus(x: float) -> float:

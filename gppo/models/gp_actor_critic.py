@@ -28,21 +28,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gppo.choices import Architecture, CovarianceKind, LinearMeanInit, PolicyLikelihood
 from gppo.models.dspp import (
-    CovarianceKind,
     LayerFactors,
-    LinearMeanInit,
     SigmaPointLayer,
     SigmaPointNetwork,
     log_mixture_weights,
 )
 from gppo.models.matmul_precision import ResolvedArithmetic
 
-Architecture = Literal["separate", "shared_trunk"]
-#: The policy's likelihood noise: one per action dimension (ours) or a global noise plus one per
-#: dimension (GPyTorch's ``MultitaskGaussianLikelihood`` at rank 0, the authors' code), which
-#: starts at twice the variance: ``2 * (1e-4 + log 2)`` per dimension.
-PolicyLikelihood = Literal["per_dimension", "multitask"]
 #: Which mixture component a sample of ``n`` inputs draws from: one per input (ours), or one for
 #: all of them (the authors' code: one per vector-env step, shared by the envs).
 ComponentDraw = Literal["per_input", "shared"]

@@ -37,7 +37,8 @@ from typing import Literal
 
 import torch
 
-MatmulArithmetic = Literal["auto", "float32", "bfloat16"]
+from gppo.choices import MatmulArithmetic
+
 ResolvedArithmetic = Literal["float32", "bfloat16"]
 
 

@@ -21,7 +21,8 @@ from rich.table import Table
 from rich.text import Text
 
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.registry import get_algorithm, hashed_config
+from gppo.algorithms.catalogue import hashed_config
+from gppo.algorithms.registry import get_algorithm
 from gppo.arithmetic import Mode
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation

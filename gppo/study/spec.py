@@ -45,8 +45,8 @@ from pydantic import (
 from pydantic_core import ErrorDetails
 
 from gppo.algorithms.budget import Budget
+from gppo.algorithms.catalogue import ConfigEntry, config_entry
 from gppo.algorithms.presets import preset_envs, preset_overrides
-from gppo.algorithms.registry import AlgorithmEntry, get_algorithm
 from gppo.arithmetic import Mode
 from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import SCALE_AXES, apply_perturbation, parse_perturbation, scaled
@@ -117,7 +117,7 @@ class AlgorithmSpec(Section):
     @field_validator("name")
     @classmethod
     def _registered(cls, name: str) -> str:
-        get_algorithm(name)
+        config_entry(name)
         return name
 
     @field_validator("label")
@@ -141,7 +141,7 @@ class AlgorithmSpec(Section):
 
     @model_validator(mode="after")
     def _valid_configs(self) -> Self:
-        entry = get_algorithm(self.name)
+        entry = config_entry(self.name)
         if self.preset is not None:
             try:
                 preset_envs(self.preset, self.name)
@@ -162,7 +162,7 @@ class AlgorithmSpec(Section):
             preset = preset_overrides(self.preset, self.name, env_id)
         except UsageError as err:
             raise FieldError(str(err), ("preset",)) from None
-        entry = get_algorithm(self.name)
+        entry = config_entry(self.name)
         _check_overrides(entry, preset, self.overrides, ("overrides",))
         extra = self.env_overrides.get(env_id, {})
         _check_overrides(entry, {**preset, **self.overrides}, extra, ("env_overrides", env_id))
@@ -178,11 +178,11 @@ class AlgorithmSpec(Section):
     def config(self, env_id: str) -> Any:
         """The resolved frozen config dataclass for ``env_id``: defaults < preset < overrides <
         env's."""
-        return get_algorithm(self.name).make_config(self.merged_overrides(env_id))
+        return config_entry(self.name).make_config(self.merged_overrides(env_id))
 
 
 def _check_overrides(
-    entry: AlgorithmEntry, base: Mapping[str, Any], layer: Mapping[str, Any], where: Loc
+    entry: ConfigEntry, base: Mapping[str, Any], layer: Mapping[str, Any], where: Loc
 ) -> None:
     """Build ``entry``'s config from ``base`` then ``layer``; on failure name the culprit key.
 

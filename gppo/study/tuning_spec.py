@@ -40,7 +40,7 @@ from pydantic import (
 )
 
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.registry import get_algorithm
+from gppo.algorithms.catalogue import config_entry
 from gppo.envs.make import check_env_id
 from gppo.envs.perturbations import parse_perturbation
 from gppo.errors import UsageError
@@ -210,7 +210,7 @@ class TuningSpec(Section):
     @field_validator("algorithm")
     @classmethod
     def _registered(cls, name: str) -> str:
-        get_algorithm(name)
+        config_entry(name)
         return name
 
     @field_validator("env")
@@ -272,7 +272,7 @@ class TuningSpec(Section):
             FieldError: at ``space.<name>`` for an unknown hyperparameter, or at the bound or
                 choice the config refuses (a float range on an integer field, ...).
         """
-        entry = get_algorithm(self.algorithm)
+        entry = config_entry(self.algorithm)
         fields = [f.name for f in dataclasses.fields(entry.config_cls)]
         for name, param in self.space.items():
             if name not in fields:
