@@ -20,7 +20,7 @@ from rich.console import Console
 # statistics take seconds to import, and --help, --version and a bad argument or study file
 # answer without them. Each command imports what it uses.
 from gppo import arithmetic
-from gppo.algorithms.names import NAMES as ALGORITHM_NAMES
+from gppo.algorithms.catalogue import CONFIGS
 from gppo.errors import NumericalError, Terminated, UsageError, raise_terminated
 from gppo.seeds import MAX_SEED
 from gppo.uris import redact
@@ -593,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"gppo-study {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     p = sub.add_parser("train", help="train one run and evaluate it")
-    p.add_argument("--algo", help=f"one of {', '.join(ALGORITHM_NAMES)}")
+    p.add_argument("--algo", help=f"one of {', '.join(sorted(CONFIGS))}")
     p.add_argument("--env", help="Gymnasium id, e.g. Walker2d-v5")
     p.add_argument("--seed", type=_seed, default=0)
     budget = p.add_mutually_exclusive_group()

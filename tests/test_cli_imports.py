@@ -13,7 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from gppo.algorithms.names import NAMES
+from gppo.algorithms.catalogue import CONFIGS
 from gppo.algorithms.registry import ALGORITHMS
 
 #: Top-level packages that take seconds to import and that no quick answer needs.
@@ -109,5 +109,9 @@ def test_the_probe_sees_a_heavy_import(tmp_path: Path) -> None:
     assert "torch" in answer["heavy"]  # type: ignore[operator]
 
 
-def test_the_cli_names_the_algorithms_the_registry_has() -> None:
-    assert tuple(sorted(ALGORITHMS)) == NAMES
+def test_the_catalogue_the_cli_names_is_the_registry() -> None:
+    """The CLI's help and the study file's checks name the catalogue's algorithms, torch-free;
+    the registry trains each of them, and no other."""
+    assert sorted(ALGORITHMS) == sorted(CONFIGS)
+    for name, entry in ALGORITHMS.items():
+        assert entry.config_cls is CONFIGS[name].config_cls
