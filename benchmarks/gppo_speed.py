@@ -108,7 +108,7 @@ def action(reps: int) -> float:
     )
     policy = GPPolicy(model)
     obs8, gen = torch.randn(8, obs_dim), torch.Generator().manual_seed(0)
-    return timed(lambda: policy.act(obs8, False, gen), 200 * reps)
+    return timed(lambda: policy.act(obs8, "sampled", gen), 200 * reps)
 
 
 def end_to_end(env_id: str, steps: int) -> dict[str, float]:

@@ -55,7 +55,7 @@ def main() -> None:
                             result.agent,
                             EnvSpec(env.env_id, parse_perturbation(t), env.num_envs),
                             job.evaluation.episodes,
-                            job.evaluation.deterministic,
+                            job.evaluation.action_modes[0],
                             seed=seed + EVAL_SEED_OFFSET,
                         ).mean
                         for t in job.tuning.evaluate

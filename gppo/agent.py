@@ -14,15 +14,16 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from gppo.choices import ActionHandling
+from gppo.choices import ActionHandling, ActionMode
 from gppo.envs.normalization import ObservationNormalizer
 
 
 class Policy(Protocol):
     """What an agent needs of a policy network."""
 
-    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
-        """Canonical actions ``(B, act_dim)`` for normalised observations ``(B, obs_dim)``."""
+    def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
+        """Canonical actions ``(B, act_dim)`` for normalised observations ``(B, obs_dim)``,
+        acting in ``mode`` (:data:`gppo.choices.ActionMode`)."""
         ...
 
     def eval(self) -> nn.Module: ...
@@ -74,10 +75,11 @@ class Agent:
     def act(
         self,
         obs: np.ndarray,
-        deterministic: bool = True,
+        mode: ActionMode = "mean",
         generator: torch.Generator | None = None,
     ) -> np.ndarray:
-        """Env actions ``(B, act_dim)`` for raw observations ``(B, obs_dim)``."""
+        """Env actions ``(B, act_dim)`` for raw observations ``(B, obs_dim)``, acting in
+        ``mode`` (:data:`gppo.choices.ActionMode`)."""
         obs_t = torch.from_numpy(self.normalizer(obs)).to(self.device)
-        canonical = self.policy.act(obs_t, deterministic, generator)
+        canonical = self.policy.act(obs_t, mode, generator)
         return self.scaler.to_env(canonical.cpu().numpy())

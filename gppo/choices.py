@@ -46,3 +46,14 @@ PolicyLikelihood = Literal["per_dimension", "multitask"]
 
 #: The arithmetic of matrix products a config asks for (``gppo.models.matmul_precision``).
 MatmulArithmetic = Literal["auto", "float32", "bfloat16"]
+
+#: How a trained policy acts when it is evaluated (``gppo.evaluation``):
+#: ``mean``: the policy's mean action (GPPO: the mixture's mean; DDPG: ``mu(s)``);
+#: ``sampled``: a draw from the policy as it samples in training (GPPO: its config's
+#: ``component_draw`` and ``sample_noise``);
+#: ``authors``: a draw as the GPPO authors' code evaluates, with their sampler whatever the
+#: config trained with: one mixture component drawn per vector step and shared by all parallel
+#: envs, latent variance only (no likelihood noise). For a Gaussian policy (PPO) a draw is a
+#: draw, so ``authors`` is ``sampled``; a deterministic policy (DDPG) acts the same in every
+#: mode.
+ActionMode = Literal["mean", "sampled", "authors"]

@@ -133,7 +133,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         EvaluationPlan(
             tuple(parse_perturbation(p) for p in (args.eval_perturb or [args.perturb])),
             args.eval_episodes,
-            deterministic=not args.stochastic,
+            modes=("sampled",) if args.stochastic else ("mean",),
         ),
         {
             **preset_overrides(args.preset, args.algo, args.env),

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 import torch
 
 from gppo.agent import Agent
+from gppo.choices import ActionMode
 from gppo.envs.make import EnvSpec, make_vector_env
 from gppo.errors import UsageError
 
@@ -22,7 +23,8 @@ class EvalResult:
         returns: ``(episodes,)`` float64 undiscounted returns, in sub-env order.
         lengths: ``(episodes,)`` int64 episode lengths.
         env: the env (and perturbation) evaluated on.
-        deterministic: whether actions were the policy's mean / ``mu(s)``.
+        mode: how the policy acted (:data:`gppo.choices.ActionMode`): its mean action, a
+            draw as in training, or a draw by the GPPO authors' sampler.
         distances: ``(episodes,)`` float64 forward distance travelled: the task's reported
             ``x_position`` at the episode's end minus at its start (locomotion tasks: a policy
             that stands still scores the alive bonus with a distance near 0); NaN for tasks
@@ -32,8 +34,13 @@ class EvalResult:
     returns: np.ndarray
     lengths: np.ndarray
     env: EnvSpec
-    deterministic: bool
+    mode: ActionMode
     distances: np.ndarray
+
+    @property
+    def deterministic(self) -> bool:
+        """Whether the policy acted with its mean action."""
+        return self.mode == "mean"
 
     @property
     def mean(self) -> float:
@@ -48,6 +55,9 @@ class EvalResult:
         """Mean forward distance per episode; NaN for tasks without ``x_position``."""
         return float(self.distances.mean())
 
+
+#: Every :data:`~gppo.choices.ActionMode`, in the order documented there.
+ACTION_MODES: tuple[ActionMode, ...] = get_args(ActionMode)
 
 #: The columns of an evaluation's per-episode table (``evaluation.csv`` of runs and cells).
 EPISODE_TABLE_COLUMNS = ("perturbation", "episode", "return", "length", "distance")
@@ -70,7 +80,7 @@ def evaluate(
     agent: Agent,
     env: EnvSpec,
     episodes: int = 100,
-    deterministic: bool = True,
+    mode: ActionMode = "mean",
     seed: int = 0,
 ) -> EvalResult:
     """Run ``episodes`` complete episodes and return their returns and lengths.
@@ -84,11 +94,14 @@ def evaluate(
         env: the env to evaluate on, for example
             ``spec.with_perturbation(parse_perturbation("gravity=moon"))``.
         episodes: number of complete episodes.
-        deterministic: act with the mean action (True) or sample from the policy (False).
+        mode: act with the mean action (``mean``), a draw as in training (``sampled``) or a
+            draw by the GPPO authors' sampler (``authors``); :data:`gppo.choices.ActionMode`.
         seed: seeds the env resets and the action sampling.
     """
     if episodes < 1:
         raise UsageError(f"evaluation needs at least one episode, got {episodes}")
+    if mode not in ACTION_MODES:
+        raise UsageError(f"evaluation mode {mode!r}: choose one of {', '.join(ACTION_MODES)}")
     # As in training (gppo.algorithms.train): a GPPO agent's kernel values underflow into
     # float32 denormals, ~100x slower on x86; an agent loaded from a checkpoint in a fresh
     # process would otherwise act at that speed.
@@ -107,7 +120,7 @@ def evaluate(
         obs, info = envs.reset(seed=seed)
         start_x = _x_positions(info, n)
         while any(len(r) < t for r, t in zip(returns, targets, strict=True)):
-            actions = agent.act(obs, deterministic=deterministic, generator=generator)
+            actions = agent.act(obs, mode, generator)
             obs, rewards, terminated, truncated, info = envs.step(actions)
             running_return += rewards
             running_length += 1
@@ -131,7 +144,7 @@ def evaluate(
         returns=np.array([x for r in returns for x in r], dtype=np.float64),
         lengths=np.array([x for ln in lengths for x in ln], dtype=np.int64),
         env=env,
-        deterministic=deterministic,
+        mode=mode,
         distances=np.array([x for d in distances for x in d], dtype=np.float64),
     )
 

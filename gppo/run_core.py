@@ -21,6 +21,7 @@ from gppo import arithmetic
 from gppo.algorithms import Budget, Checkpointing, Progress, ProgressCallback, TrainResult, train
 from gppo.algorithms.registry import check_device, check_threads, get_algorithm
 from gppo.checkpoint import save_checkpoint
+from gppo.choices import ActionMode
 from gppo.envs.make import EnvSpec, check_env_id, make_env
 from gppo.envs.perturbations import Perturbation
 from gppo.envs.simulation import check_simulates
@@ -38,12 +39,14 @@ STATE_KEY = "run_core"
 class EvaluationPlan:
     """How a run is evaluated: ``episodes`` at the end on each of ``perturbations`` (in this
     order) and, every ``every`` env steps (never when ``None``), ``periodic_episodes`` on each
-    during training; with the mean action (``deterministic``) or sampled ones. At the end, also
-    ``grid_episodes`` on each point of an evaluation ``grid`` (none when empty)."""
+    during training. The final evaluation runs once per action mode of ``modes``
+    (:data:`~gppo.choices.ActionMode`); the first, the headline mode, is also the periodic
+    evaluations' and the grid's. At the end, also ``grid_episodes`` on each point of an
+    evaluation ``grid`` (none when empty)."""
 
     perturbations: tuple[Perturbation, ...]
     episodes: int
-    deterministic: bool = True
+    modes: tuple[ActionMode, ...] = ("mean",)
     every: int | None = None
     periodic_episodes: int = 1
     grid: tuple[Perturbation, ...] = ()
@@ -128,9 +131,10 @@ class RunHooks:
 
 @dataclass(frozen=True)
 class RunOutput:
-    """A finished run: the resolved config, the training result, the final evaluation (one
-    result per evaluation variant, in the plan's order), the grid's (one per grid point, in
-    the plan's order; empty without a grid) and what decided its kernels
+    """A finished run: the resolved config, the training result, the final evaluation in the
+    headline mode (one result per evaluation variant, in the plan's order), the final
+    evaluation in each further mode of the plan (by mode, likewise), the grid's (one per grid
+    point, in the plan's order; empty without a grid) and what decided its kernels
     (:func:`gppo.arithmetic.describe`)."""
 
     plan: RunPlan
@@ -139,6 +143,7 @@ class RunOutput:
     evaluations: list[EvalResult]
     grid_evaluations: list[EvalResult] = field(default_factory=list)
     arithmetic: dict[str, str] = field(default_factory=dict)
+    mode_evaluations: dict[ActionMode, list[EvalResult]] = field(default_factory=dict)
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write the trained run's checkpoint (:func:`gppo.checkpoint.save_checkpoint`)."""
@@ -163,14 +168,16 @@ class EvaluationSchedule:
 
 
 def _evaluate_all(
-    plan: RunPlan, agent: Any, episodes: int, envs: Sequence[EnvSpec]
+    plan: RunPlan,
+    agent: Any,
+    episodes: int,
+    envs: Sequence[EnvSpec],
+    mode: ActionMode | None = None,
 ) -> list[EvalResult]:
-    return [
-        evaluate(
-            agent, env, episodes, plan.evaluation.deterministic, seed=plan.seed + EVAL_SEED_OFFSET
-        )
-        for env in envs
-    ]
+    """``episodes`` on each of ``envs`` in ``mode`` (default: the headline mode), every mode
+    from the same evaluation seeds."""
+    mode = mode or plan.evaluation.modes[0]
+    return [evaluate(agent, env, episodes, mode, seed=plan.seed + EVAL_SEED_OFFSET) for env in envs]
 
 
 def execute(
@@ -237,6 +244,11 @@ def execute(
         plan.threads,
         engine_checkpointing,
     )
-    evaluations = _evaluate_all(plan, result.agent, plan.evaluation.episodes, eval_envs)
+    episodes = plan.evaluation.episodes
+    evaluations = _evaluate_all(plan, result.agent, episodes, eval_envs)
     grid = _evaluate_all(plan, result.agent, plan.evaluation.grid_episodes, plan.grid_envs())
-    return RunOutput(plan, config, result, evaluations, grid, arithmetic.describe())
+    others = {
+        mode: _evaluate_all(plan, result.agent, episodes, eval_envs, mode)
+        for mode in plan.evaluation.modes[1:]
+    }
+    return RunOutput(plan, config, result, evaluations, grid, arithmetic.describe(), others)

@@ -26,6 +26,7 @@ from gppo.algorithms import ALGORITHMS, Budget, Progress, TrainResult, get_algor
 from gppo.algorithms.buffers import Rollout
 from gppo.algorithms.rollout import EnvLoop
 from gppo.checkpoint import load_checkpoint, save_checkpoint
+from gppo.choices import ActionMode
 from gppo.envs import EnvSpec, ObservationNormalizer, make_env, make_vector_env
 from gppo.errors import UsageError
 from gppo.evaluation import evaluate
@@ -109,7 +110,7 @@ def test_build_modules_gives_an_acting_policy(
     modules = entry.build_modules(entry.make_config(tiny_overrides(name)), 3, 1)
     assert modules
     policy = entry.make_policy(modules)
-    actions = policy.act(torch.zeros(4, 3), True, None)
+    actions = policy.act(torch.zeros(4, 3), "mean", None)
     assert actions.shape == (4, 1)
     assert torch.isfinite(actions).all()
 
@@ -380,15 +381,15 @@ def test_checkpoint_extra_state_equal(run: Run, checkpoint_path: Path) -> None:
             np.testing.assert_array_equal(loaded[key][k], v)
 
 
-@pytest.mark.parametrize("deterministic", [True, False])
+@pytest.mark.parametrize("mode", ["mean", "sampled"])
 def test_checkpoint_agent_evaluates_identically(
-    run: Run, checkpoint_path: Path, deterministic: bool
+    run: Run, checkpoint_path: Path, mode: ActionMode
 ) -> None:
     """The loaded agent earns exactly the returns of the original on the same seeds."""
     loaded = load_checkpoint(checkpoint_path).agent
     env = EnvSpec("Pendulum-v1", num_envs=2)
-    original = evaluate(run.result.agent, env, episodes=2, deterministic=deterministic, seed=7)
-    restored = evaluate(loaded, env, episodes=2, deterministic=deterministic, seed=7)
+    original = evaluate(run.result.agent, env, episodes=2, mode=mode, seed=7)
+    restored = evaluate(loaded, env, episodes=2, mode=mode, seed=7)
     np.testing.assert_array_equal(restored.returns, original.returns)
     np.testing.assert_array_equal(restored.lengths, original.lengths)
 

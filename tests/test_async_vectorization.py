@@ -27,7 +27,7 @@ def test_async_envs_train_and_evaluate_like_sync(
     results = {}
     for spec in (sync, async_):
         _, result = train(algorithm, spec, 5, Budget(400, "steps"), tiny_overrides(algorithm))
-        evaluation = evaluate(result.agent, spec, episodes=3, deterministic=False, seed=2)
+        evaluation = evaluate(result.agent, spec, episodes=3, mode="sampled", seed=2)
         results[spec.vectorization] = (result, evaluation)
     (a, eval_a), (b, eval_b) = results["sync"], results["async"]
     assert a.env_steps == b.env_steps == 400

@@ -17,11 +17,19 @@ from gppo.algorithms.gppo import build_modules, gppo_loss, gppo_value_loss
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.training_state import STATE_FORMAT, check_resumable, header
 from gppo.algorithms.value_scale import ValueScale
+from gppo.choices import ActionMode
 from gppo.envs import EnvSpec
 from gppo.errors import UsageError
+from gppo.evaluation import ACTION_MODES
 from gppo.models.flat import flatten_parameters
-from gppo.models.gp_actor_critic import GPActorCritic, Mixture, Sampling
-from gppo.models.mlp import GaussianPolicy, ValueNet
+from gppo.models.gp_actor_critic import (
+    AUTHORS_SAMPLING,
+    GPActorCritic,
+    GPPolicy,
+    Mixture,
+    Sampling,
+)
+from gppo.models.mlp import DeterministicActor, GaussianPolicy, ValueNet
 
 F64 = torch.float64
 
@@ -148,6 +156,40 @@ def test_the_model_samples_as_its_config_says_when_acting() -> None:
     model = _model(config)
     assert model.sampling == Sampling("shared", latent_only=True)
     assert _model(GPPOConfig(**SMALL)).sampling == Sampling("per_input", latent_only=False)
+
+
+def test_each_action_mode_acts_as_it_says_whatever_the_config_samples_with() -> None:
+    """``mean`` is the mixture's mean, ``sampled`` the config's own sampler, ``authors`` the
+    authors' (shared component, latent only) even for a GPPO trained with ours."""
+    model = _model(GPPOConfig(**SMALL))  # ours: a component per input, likelihood noise in
+    policy = GPPolicy(model)
+    obs = _batch(16)["obs"]
+    mixture = model.policy(policy.factors(), obs)
+
+    def acted(mode: ActionMode) -> torch.Tensor:
+        return policy.act(obs, mode, torch.Generator().manual_seed(3))
+
+    def drawn(sampling: Sampling) -> torch.Tensor:
+        return sampling.draw(mixture, torch.Generator().manual_seed(3))
+
+    torch.testing.assert_close(acted("mean"), mixture.moments()[0], rtol=0, atol=0)
+    torch.testing.assert_close(acted("sampled"), drawn(model.sampling), rtol=0, atol=0)
+    torch.testing.assert_close(acted("authors"), drawn(AUTHORS_SAMPLING), rtol=0, atol=0)
+    assert Sampling("shared", latent_only=True) == AUTHORS_SAMPLING
+    assert not torch.equal(acted("authors"), acted("sampled"))
+
+
+def test_a_gaussian_policy_samples_alike_in_both_sampled_modes_and_ddpg_in_every_mode() -> None:
+    torch.manual_seed(0)
+    gaussian = GaussianPolicy(3, 2, (8,), "tanh", 0.0)
+    actor = DeterministicActor(3, 2, (8,), "tanh")
+    obs = torch.randn(5, 3)
+    draws = [gaussian.act(obs, m, torch.Generator().manual_seed(1)) for m in ("sampled", "authors")]
+    torch.testing.assert_close(draws[0], draws[1], rtol=0, atol=0)
+    assert not torch.equal(draws[0], gaussian.act(obs, "mean", None))
+    acts = [actor.act(obs, m, torch.Generator().manual_seed(1)) for m in ACTION_MODES]
+    for other in acts[1:]:
+        torch.testing.assert_close(acts[0], other, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize(

@@ -106,7 +106,7 @@ def test_cached_rollout_path_matches_training_path(architecture: str) -> None:
         torch.testing.assert_close(pol_c.var, pol.var.detach())
         torch.testing.assert_close(val_c.mean, val.mean.detach())
     policy = GPPolicy(model)
-    torch.testing.assert_close(policy.act(x, True, None), pol.moments()[0].detach())
+    torch.testing.assert_close(policy.act(x, "mean", None), pol.moments()[0].detach())
     first = policy.factors()
     assert policy.factors() is first  # unchanged parameters: the cache is kept
     with torch.no_grad():

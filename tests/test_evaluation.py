@@ -10,6 +10,7 @@ import torch
 
 from gppo.agent import ActionScaler, Agent
 from gppo.algorithms import ALGORITHMS
+from gppo.choices import ActionMode
 from gppo.envs import EnvSpec, ObservationNormalizer, make_env, parse_perturbation
 from gppo.errors import UsageError
 from gppo.evaluation import evaluate
@@ -44,7 +45,7 @@ def pendulum_agent() -> Agent:
     return _agent("Pendulum-v1")
 
 
-def _by_hand(agent: Agent, env_id: str, episodes: int, deterministic: bool, seed: int) -> Any:
+def _by_hand(agent: Agent, env_id: str, episodes: int, mode: ActionMode, seed: int) -> Any:
     """The reference: one env stepped by hand, reset with ``seed`` once, then unseeded."""
     env = make_env(env_id)
     generator = torch.Generator().manual_seed(seed)
@@ -54,7 +55,7 @@ def _by_hand(agent: Agent, env_id: str, episodes: int, deterministic: bool, seed
         for _ in range(episodes):
             total, length, done = 0.0, 0, False
             while not done:
-                action = agent.act(obs[None], deterministic=deterministic, generator=generator)[0]
+                action = agent.act(obs[None], mode, generator)[0]
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)
                 length += 1
@@ -67,19 +68,20 @@ def _by_hand(agent: Agent, env_id: str, episodes: int, deterministic: bool, seed
     return returns, lengths
 
 
-@pytest.mark.parametrize("deterministic", [True, False])
-def test_matches_hand_stepped_env(hopper_agent: Agent, deterministic: bool) -> None:
+@pytest.mark.parametrize("mode", ["mean", "sampled"])
+def test_matches_hand_stepped_env(hopper_agent: Agent, mode: ActionMode) -> None:
     """One env: the returns and lengths are exactly those of stepping the env by hand."""
-    result = evaluate(hopper_agent, EnvSpec("Hopper-v5"), 3, deterministic=deterministic, seed=4)
-    returns, lengths = _by_hand(hopper_agent, "Hopper-v5", 3, deterministic, 4)
+    result = evaluate(hopper_agent, EnvSpec("Hopper-v5"), 3, mode=mode, seed=4)
+    returns, lengths = _by_hand(hopper_agent, "Hopper-v5", 3, mode, 4)
     assert result.lengths.tolist() == lengths
     np.testing.assert_allclose(result.returns, returns, rtol=1e-12)
-    assert result.deterministic is deterministic
+    assert result.mode == mode
+    assert result.deterministic is (mode == "mean")
 
 
 def test_exact_number_of_episodes_over_parallel_envs(hopper_agent: Agent) -> None:
     """5 episodes over 3 envs: exactly 5 results, with plausible lengths."""
-    result = evaluate(hopper_agent, EnvSpec("Hopper-v5", num_envs=3), 5, deterministic=False)
+    result = evaluate(hopper_agent, EnvSpec("Hopper-v5", num_envs=3), 5, mode="sampled")
     assert result.returns.shape == result.lengths.shape == (5,)
     assert result.returns.dtype == np.float64
     assert result.lengths.dtype == np.int64
@@ -90,7 +92,7 @@ def test_exact_number_of_episodes_over_parallel_envs(hopper_agent: Agent) -> Non
 
 def test_pendulum_lengths_are_the_time_limit(pendulum_agent: Agent) -> None:
     """Pendulum-v1 only truncates, at 200 steps: every length is 200."""
-    result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=3), 5, deterministic=True)
+    result = evaluate(pendulum_agent, EnvSpec("Pendulum-v1", num_envs=3), 5, mode="mean")
     assert result.lengths.tolist() == [200] * 5
     assert np.isfinite(result.returns).all()
 
@@ -101,15 +103,15 @@ def test_fewer_episodes_than_envs(pendulum_agent: Agent) -> None:
     assert result.returns.shape == (2,)
 
 
-@pytest.mark.parametrize("deterministic", [True, False])
-def test_same_seed_reproduces(hopper_agent: Agent, deterministic: bool) -> None:
+@pytest.mark.parametrize("mode", ["mean", "sampled"])
+def test_same_seed_reproduces(hopper_agent: Agent, mode: ActionMode) -> None:
     """The same seed gives identical returns; with sampling, another seed gives others."""
     spec = EnvSpec("Hopper-v5", num_envs=2)
-    a = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=1)
-    b = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=1)
+    a = evaluate(hopper_agent, spec, 3, mode=mode, seed=1)
+    b = evaluate(hopper_agent, spec, 3, mode=mode, seed=1)
     np.testing.assert_array_equal(a.returns, b.returns)
     np.testing.assert_array_equal(a.lengths, b.lengths)
-    c = evaluate(hopper_agent, spec, 3, deterministic=deterministic, seed=2)
+    c = evaluate(hopper_agent, spec, 3, mode=mode, seed=2)
     assert not np.array_equal(a.returns, c.returns)
 
 
@@ -151,7 +153,7 @@ def _walker_distances_by_hand(agent: Agent, episodes: int, seed: int) -> list[fl
             start = float(env.unwrapped.data.qpos[0])  # type: ignore[attr-defined]
             done = False
             while not done:
-                action = agent.act(obs[None], deterministic=True, generator=generator)[0]
+                action = agent.act(obs[None], "mean", generator)[0]
                 obs, _, terminated, truncated, _ = env.step(action)
                 done = terminated or truncated
             out.append(float(env.unwrapped.data.qpos[0]) - start)  # type: ignore[attr-defined]
@@ -203,7 +205,7 @@ def _parallel_by_hand(
         obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
         totals, lengths, step = np.zeros(num_envs), np.zeros(num_envs, dtype=int), 0
         while not steps_until(episodes):
-            actions = agent.act(obs, deterministic=False, generator=generator)
+            actions = agent.act(obs, "sampled", generator)
             step += 1
             for i, env in enumerate(envs):
                 next_obs, reward, terminated, truncated, _ = env.step(actions[i])
@@ -228,7 +230,7 @@ def test_parallel_envs_each_give_a_fixed_share_not_the_first_to_finish() -> None
     agent = _agent("Hopper-v5", seed=0)
     episodes, num_envs, seed = 6, 3, 2
     result = evaluate(
-        agent, EnvSpec("Hopper-v5", num_envs=num_envs), episodes, deterministic=False, seed=seed
+        agent, EnvSpec("Hopper-v5", num_envs=num_envs), episodes, mode="sampled", seed=seed
     )
 
     share = episodes // num_envs

@@ -10,17 +10,27 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
 from processes import kill_group, start_cli, wait_until
 
+from gppo.checkpoint import load_checkpoint
 from gppo.cli import main
+from gppo.envs import EnvSpec, parse_perturbation
+from gppo.evaluation import evaluate
+from gppo.run_core import EVAL_SEED_OFFSET
+from gppo.study import expand, load_study
+from gppo.study.results import load_results
+from gppo.study.tracking import metric_key
 
 #: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
 pytestmark = pytest.mark.slow
 
 PPO = "{rollout_steps: 64, hidden: [16, 16]}"
 DDPG = "{start_steps: 100, update_after: 50, batch_size: 16, hidden: [16, 16]}"
+GPPO_SMALL = "{rollout_steps: 64, num_inducing: 8, num_sigma_points: 2, minibatch_size: 64}"
 GPPO_DIVERGES = (
     "{lr: 1000000.0, rollout_steps: 64, num_inducing: 8, num_sigma_points: 2, "
     "minibatch_size: 64, target_kl: null}"
@@ -121,7 +131,7 @@ def test_a_failing_run_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
     study.write_text(
         study.read_text().replace(
             GPPO_DIVERGES,
-            "{rollout_steps: 64, num_inducing: 8, num_sigma_points: 2, minibatch_size: 64}",
+            GPPO_SMALL,
         )
     )
     assert main(["run", str(study)]) == 0
@@ -251,3 +261,64 @@ def test_one_algorithm_under_two_labels_is_two_rows_of_the_report(
     capsys.readouterr()
     final = (tmp_path / "report" / "tables" / "aggregate.csv").read_text()
     assert {line.split(",")[0] for line in final.splitlines()[1:]} == {"ppo", "ppo-narrow"}
+
+
+def test_every_action_mode_is_a_whole_final_evaluation_recorded_apart(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``evaluation.modes``: the headline mode under ``final/`` and ``evaluation.csv`` as a
+    study of one mode records it, each further mode under ``final_<mode>/`` and its own table;
+    each is what the saved checkpoint gives in that mode, and the report reads them all."""
+    study = tmp_path / "study.yaml"
+    study.write_text(f"""\
+name: e2e
+output: {tmp_path / "out"}
+seeds: 1
+algorithms:
+  - {{name: ppo, overrides: {PPO}}}
+  - {{name: gppo, overrides: {GPPO_SMALL}}}
+environments:
+  - {{id: Pendulum-v1, steps: 256, num_envs: 2}}
+perturbations: {{train: [nominal], evaluate: [nominal, gravity=0.5]}}
+evaluation: {{episodes: 2, modes: [authors, mean]}}
+executor: {{kind: local, workers: 2}}
+""")
+    assert main(["run", str(study)]) == 0
+    client = MlflowClient(f"sqlite:///{tmp_path / 'out' / 'mlflow.db'}")
+    for run in cell_runs(tmp_path):
+        folder = Path(
+            client.download_artifacts(run.info.run_id, "", str(tmp_path / run.info.run_id))
+        )
+        agent = load_checkpoint(folder / "checkpoint.pt").agent
+        for mode, prefix, table in (
+            ("authors", "final", "evaluation.csv"),
+            ("mean", "final_mean", "evaluation_mean.csv"),
+        ):
+            logged = pd.read_csv(folder / table)
+            for text in ("nominal", "gravity=0.5"):
+                env = EnvSpec("Pendulum-v1", parse_perturbation(text), num_envs=2)
+                again = evaluate(agent, env, 2, mode, seed=0 + EVAL_SEED_OFFSET)
+                rows = logged[logged["perturbation"] == text]
+                np.testing.assert_allclose(rows["return"], again.returns, rtol=1e-12)
+                key = metric_key(prefix, text, "return_mean")
+                assert run.data.metrics[key] == pytest.approx(again.mean, rel=1e-12)
+        assert not {"final_authors", "evaluation_authors.csv"} & {
+            a.path for a in client.list_artifacts(run.info.run_id)
+        }
+    authors = {r.data.tags["gppo.algorithm"]: r.data.metrics for r in cell_runs(tmp_path)}
+    # GPPO's draws by the authors' sampler are not its mean actions.
+    assert (
+        authors["gppo"]["final/nominal/return_mean"]
+        != authors["gppo"]["final_mean/nominal/return_mean"]
+    )
+
+    spec = load_study(study)
+    frames = load_results(spec, expand(spec))
+    assert frames.action_modes == ("authors", "mean")
+    assert Counter(frames.modes["mode"]) == {"authors": 4, "mean": 4}
+    headline = frames.modes[frames.modes["mode"] == "authors"].drop(columns="mode")
+    pd.testing.assert_frame_equal(headline.reset_index(drop=True), frames.final)
+    assert main(["report", str(study), "--quick", "--out", str(tmp_path / "report")]) == 0
+    capsys.readouterr()
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "actions sampled as the GPPO authors' code samples" in text

@@ -362,6 +362,38 @@ CASES = [
         id="bool-type",
     ),
     pytest.param(
+        "  deterministic: false",
+        "  deterministic: false\n  modes: [mean, authors]",
+        "evaluation.deterministic",
+        "deterministic:",
+        "give the action modes in modes, or deterministic, not both",
+        id="modes-and-deterministic",
+    ),
+    pytest.param(
+        "  deterministic: false",
+        "  modes: [mean, authors, mean]",
+        "evaluation.modes.2",
+        "modes:",
+        "'mean' is listed twice",
+        id="mode-twice",
+    ),
+    pytest.param(
+        "  deterministic: false",
+        "  modes: [mean, greedy]",
+        "evaluation.modes.1",
+        "modes:",
+        "'mean', 'sampled' or 'authors'",
+        id="unknown-mode",
+    ),
+    pytest.param(
+        "  deterministic: false",
+        "  modes: []",
+        "evaluation.modes",
+        "modes:",
+        "list at least one action mode",
+        id="no-mode",
+    ),
+    pytest.param(
         "seeds: 2\n",
         "seeds: 2\nsystem_metrics: sometimes\n",
         "system_metrics",
@@ -790,6 +822,30 @@ def test_a_change_rehashes_exactly_the_affected_runs(
     before = hashes(tmp_path, VALID)
     after = hashes(tmp_path, edit(VALID, old, new))
     assert changed(before, after) == {name for name in before if affected in name}
+
+
+def test_one_action_mode_hashes_as_the_deterministic_key_says_and_more_modes_rehash(
+    tmp_path: Path,
+) -> None:
+    """A single mode is the short key's meaning, spelled either way, so studies written before
+    ``modes`` keep their hashes; a second mode, or another headline, is another evaluation."""
+    sampled = hashes(tmp_path, VALID)  # deterministic: false
+    assert hashes(tmp_path, edit(VALID, "  deterministic: false", "  modes: [sampled]")) == sampled
+    mean = hashes(tmp_path, edit(VALID, "  deterministic: false", "  deterministic: true"))
+    assert hashes(tmp_path, edit(VALID, "  deterministic: false", "  modes: [mean]")) == mean
+    assert hashes(tmp_path, edit(VALID, "  deterministic: false\n", "")) == mean
+    two = hashes(tmp_path, edit(VALID, "  deterministic: false", "  modes: [authors, mean]"))
+    swapped = hashes(tmp_path, edit(VALID, "  deterministic: false", "  modes: [mean, authors]"))
+    assert changed(mean, two) == changed(two, swapped) == set(mean)
+    run = plan_of(tmp_path, edit(VALID, "  deterministic: false", "  modes: [authors, mean]")).runs[
+        0
+    ]
+    assert run.evaluation.action_modes == ("authors", "mean")
+    assert run.final_prefixes == (("authors", "final"), ("mean", "final_mean"))
+    assert run.run_plan().evaluation.modes == ("authors", "mean")
+    single = plan_of(tmp_path, VALID).runs[0]
+    assert single.final_prefixes == (("sampled", "final"),)
+    assert "modes" not in single.to_dict()["evaluation"]
 
 
 def test_seed_and_training_perturbation_are_part_of_the_hash(tmp_path: Path) -> None:

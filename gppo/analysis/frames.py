@@ -43,6 +43,12 @@ FINAL_COLUMNS = (
     "distance_mean",  # its mean forward distance (x_position change; NaN without x_position)
 )
 
+#: Columns of :attr:`StudyFrames.modes`: a final evaluation summary in one action mode.
+MODE_COLUMNS = (
+    *FINAL_COLUMNS,
+    "mode",  # mean, sampled or authors (gppo.choices.ActionMode)
+)
+
 #: Columns of :attr:`StudyFrames.episodes`, one row per final evaluation episode.
 EPISODE_COLUMNS = (*CELL_KEYS, "eval_perturbation", "episode", "return", "length")
 
@@ -119,6 +125,9 @@ class StudyFrames:
         training: every training episode's return and length (:data:`TRAINING_COLUMNS`), for
             what the returns alone do not show (how far a policy walked in training,
             ``gppo.analysis.behaviour``); no rows where not read.
+        modes: the final evaluation summaries in every action mode the study evaluates in
+            (:data:`MODE_COLUMNS`; the headline mode's rows are :attr:`final`'s).
+        action_modes: the study's action modes, the headline first; ``()`` where not known.
     """
 
     study: str
@@ -136,6 +145,8 @@ class StudyFrames:
     grid_axes: tuple[str, ...] = ()
     grid_episodes: int = 0
     training: pd.DataFrame = field(default_factory=lambda: empty_frame(TRAINING_COLUMNS))
+    modes: pd.DataFrame = field(default_factory=lambda: empty_frame(MODE_COLUMNS))
+    action_modes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         for name, columns in (
@@ -145,6 +156,7 @@ class StudyFrames:
             ("curves", CURVE_COLUMNS),
             ("grid", GRID_COLUMNS),
             ("training", TRAINING_COLUMNS),
+            ("modes", MODE_COLUMNS),
         ):
             missing = [c for c in columns if c not in getattr(self, name).columns]
             if missing:

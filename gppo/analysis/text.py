@@ -44,13 +44,31 @@ def _tabs(made: Mapping[str, Table], *names: str) -> tuple[Table, ...]:
     return tuple(made[n] for n in names if n in made)
 
 
+#: How each action mode (``gppo.choices.ActionMode``) reads in a sentence.
+MODE_PHRASES = {
+    "mean": "deterministic actions",
+    "sampled": "sampled actions",
+    "authors": "actions sampled as the GPPO authors' code samples",
+}
+
+
+def headline_mode(frames: StudyFrames) -> str:
+    """The study's headline action mode as a phrase (the first of ``evaluation.modes``, or
+    what ``evaluation.deterministic`` says)."""
+    evaluation = frames.provenance.get("evaluation", {})
+    modes = evaluation.get("modes") or [
+        "mean" if evaluation.get("deterministic", True) else "sampled"
+    ]
+    first = str(modes[0])
+    return MODE_PHRASES.get(first, first)
+
+
 def overview(frames: StudyFrames, settings: Settings) -> Section:
     """What the study is, which runs are used, and how every number is computed."""
     cells = frames.cells
     seeds = cells["seed"].nunique()
     used = len(frames.finished)
-    evaluation = frames.provenance.get("evaluation", {})
-    mode = "deterministic actions" if evaluation.get("deterministic", True) else "sampled actions"
+    mode = headline_mode(frames)
     episodes = int(cells["eval_episodes"].iloc[0])
     ref = reference_perturbation(frames)
     return Section(
@@ -265,8 +283,7 @@ def robustness_grid(
     episodes = (
         f", {plural(frames.grid_episodes, 'episode')} per point" if frames.grid_episodes > 0 else ""
     )
-    evaluation = frames.provenance.get("evaluation", {})
-    mode = "deterministic actions" if evaluation.get("deterministic", True) else "sampled actions"
+    mode = headline_mode(frames)
     heatmaps = (
         "The figures show, per task, the mean return over runs"
         + (" and over the third axis" if len(axes) == 3 else "")

@@ -28,7 +28,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gppo.choices import Architecture, CovarianceKind, LinearMeanInit, PolicyLikelihood
+from gppo.choices import (
+    ActionMode,
+    Architecture,
+    CovarianceKind,
+    LinearMeanInit,
+    PolicyLikelihood,
+)
 from gppo.models.dspp import (
     LayerFactors,
     SigmaPointLayer,
@@ -134,6 +140,11 @@ class Sampling:
     def draw(self, mixture: Mixture, generator: torch.Generator | None) -> Tensor:
         """``(n, k)``: one sample per input of ``mixture``."""
         return mixture.sample(generator, self.component, self.latent_only)
+
+
+#: The GPPO authors' sampler, in their rollouts and their evaluation alike: one component per
+#: call, shared by all its inputs (the parallel envs of a vector step), latent variance only.
+AUTHORS_SAMPLING = Sampling("shared", latent_only=True)
 
 
 @dataclass
@@ -383,9 +394,11 @@ class GPPolicy(nn.Module):
         return self._cache[1]
 
     @torch.no_grad()
-    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
-        """Canonical actions ``(n, A)``: the mixture mean, or a sample from the mixture."""
+    def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
+        """Canonical actions ``(n, A)``: the mixture mean, a sample as the model samples in
+        training, or a sample by the authors' sampler (:data:`AUTHORS_SAMPLING`)."""
         mixture = self.model.policy(self.factors(), obs)
-        if deterministic:
+        if mode == "mean":
             return mixture.moments()[0]
-        return self.model.sampling.draw(mixture, generator)
+        sampling = AUTHORS_SAMPLING if mode == "authors" else self.model.sampling
+        return sampling.draw(mixture, generator)

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from gppo.choices import Activation
+from gppo.choices import ActionMode, Activation
 
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -82,10 +82,11 @@ class GaussianPolicy(nn.Module):
         """Action means ``(B, act_dim)`` for normalised observations ``(B, obs_dim)``."""
         return self.mean_net(obs)  # type: ignore[no-any-return]  # nn.Sequential is untyped
 
-    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
-        """Canonical actions ``(B, act_dim)``: the mean, or a sample from the Gaussian."""
+    def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
+        """Canonical actions ``(B, act_dim)``: the mean, or (``sampled``, ``authors``) a
+        sample from the Gaussian."""
         mean = self.forward(obs)
-        if deterministic:
+        if mode == "mean":
             return mean
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         return mean + noise * self.log_std.exp()
@@ -114,9 +115,9 @@ class DeterministicActor(nn.Module):
     def forward(self, obs: Tensor) -> Tensor:
         return torch.tanh(self.net(obs))
 
-    def act(self, obs: Tensor, deterministic: bool, generator: torch.Generator | None) -> Tensor:
-        """``mu(s)``; DDPG's exploration noise is added by the training loop, not here."""
-        del deterministic, generator  # a deterministic policy acts the same either way
+    def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
+        """``mu(s)`` in every mode; DDPG's exploration noise is added by the training loop."""
+        del mode, generator  # a deterministic policy acts the same either way
         return self.forward(obs)
 
 

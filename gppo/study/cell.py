@@ -196,13 +196,17 @@ def execute_run(
         checkpointing = _checkpointing(run, run_id, context.states, buffer, state)
         output = execute(run.run_plan(), RunHooks(progress, periodic), checkpointing)
         results, steps = output.evaluations, output.result.env_steps
-        _log_summaries(buffer, "final", run.eval_perturbations, results, steps)
+        by_mode = {run.evaluation.action_modes[0]: results, **output.mode_evaluations}
+        for mode, prefix in run.final_prefixes:
+            _log_summaries(buffer, prefix, run.eval_perturbations, by_mode[mode], steps)
         _log_summaries(buffer, "grid", run.eval_grid, output.grid_evaluations, steps)
         buffer.add("train/env_steps", steps, steps)
         buffer.add("train/total_episodes", output.result.episodes, steps)
         buffer.close()
         store.set_tags(run_id, numerics_tags(output.result.numerics))
         store.log_text(run_id, _evaluation_csv(results), "evaluation.csv")
+        for mode, other in output.mode_evaluations.items():
+            store.log_text(run_id, _evaluation_csv(other), f"evaluation_{mode}.csv")
         if output.grid_evaluations:
             grid_csv = _evaluation_csv(output.grid_evaluations)
             store.log_text(run_id, grid_csv, "grid_evaluation.csv")

@@ -8,8 +8,9 @@ one torch thread, as a worker runs it. From it:
   becomes a range of env steps: at least ``episodes x`` the mean episode length seen during the
   calibration (an early policy falls fast, so this is a floor), at most ``episodes x`` the task's
   time limit (every episode runs to the end). Both ends are printed;
-- its **evaluation time** is the evaluation episodes (final and, if ``evaluation.every`` is
-  set, periodic ones, on each evaluation variant; plus the evaluation grid's on each point) x
+- its **evaluation time** is the evaluation episodes (final, once per action mode, and, if
+  ``evaluation.every`` is set, periodic ones, on each evaluation variant; plus the evaluation
+  grid's on each point) x
   the same episode-length range, over the measured evaluation env-steps/s;
 - the **wall time** schedules the cells in plan order, each on the first free worker, as the
   executors do, on the executor's workers (the local
@@ -154,7 +155,7 @@ def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
     train_rate = (result.env_steps - start[0]) / (t_end - start[1])
     parallel = min(run.num_envs, run.evaluation.episodes)
     t0 = time.thread_time()
-    ev = evaluate(result.agent, replace(env, num_envs=parallel), parallel, True, seed=run.seed)
+    ev = evaluate(result.agent, replace(env, num_envs=parallel), parallel, "mean", seed=run.seed)
     eval_rate = float(sum(ev.lengths)) / (time.thread_time() - t0)
     lengths = result.episode_lengths
     mean_len = float(sum(lengths) / len(lengths)) if lengths else math.nan
@@ -232,7 +233,8 @@ def eval_episodes(run: RunSpec, train_steps: float) -> int:
     if evaluation.every:
         periodic = int(train_steps // evaluation.every) * evaluation.periodic_episodes
     variants = len(run.eval_perturbations)
-    return variants * (evaluation.episodes + periodic) + len(run.eval_grid) * run.grid_episodes
+    finals = evaluation.episodes * len(evaluation.action_modes)  # a whole evaluation per mode
+    return variants * (finals + periodic) + len(run.eval_grid) * run.grid_episodes
 
 
 def estimate(

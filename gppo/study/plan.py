@@ -24,6 +24,7 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.catalogue import hashed_config
 from gppo.algorithms.registry import get_algorithm
 from gppo.arithmetic import Mode
+from gppo.choices import ActionMode
 from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.run_core import EvaluationPlan, RunPlan
@@ -92,6 +93,14 @@ class RunSpec:
         return self.label or self.algorithm
 
     @property
+    def final_prefixes(self) -> tuple[tuple[ActionMode, str], ...]:
+        """``(mode, metric prefix)`` of each final evaluation: ``final`` for the headline mode
+        (so a study of one mode records what it always did), ``final_<mode>`` for the others;
+        their per-episode tables are ``evaluation.csv`` and ``evaluation_<mode>.csv``."""
+        modes = self.evaluation.action_modes
+        return ((modes[0], "final"), *((m, f"final_{m}") for m in modes[1:]))
+
+    @property
     def budget(self) -> Budget:
         """The training budget as the engine takes it."""
         return Budget(self.budget_amount, self.budget_unit)
@@ -109,7 +118,7 @@ class RunSpec:
         keep the hashes (and the finished runs) they had before grids existed; likewise a run
         of an unlabelled entry has no ``label``."""
         evaluation: dict[str, Any] = {
-            **self.evaluation.model_dump(mode="json"),
+            **self.evaluation.hashed(),
             "perturbations": list(self.eval_perturbations),
         }
         if self.eval_grid:
@@ -153,7 +162,7 @@ class RunSpec:
             EvaluationPlan(
                 tuple(parse_perturbation(text) for text in self.eval_perturbations),
                 evaluation.episodes,
-                evaluation.deterministic,
+                evaluation.action_modes,
                 evaluation.every,
                 evaluation.periodic_episodes,
                 tuple(parse_perturbation(text) for text in self.eval_grid),

@@ -6,7 +6,8 @@ runs of older configs of a cell, so a cell's result is the latest FINISHED run w
 the status of their latest attempt (FAILED, KILLED, RUNNING) or as ``missing``.
 
 What is read per FINISHED run: the final evaluation summaries (``final/<pert>/return_mean``,
-``return_std``, ``length_mean``, ``distance_mean``) from the run's latest metrics; the
+``return_std``, ``length_mean``, ``distance_mean``) from the run's latest metrics, and those of
+each further action mode of the study's evaluation (``final_<mode>/<pert>/...``); the
 per-episode final returns from its ``evaluation.csv`` artifact (or, if that cannot be read,
 nothing per episode and a problem noted); for a cell evaluated on the study's robustness grid
 (``evaluate_grid``; the plan's ``eval_grid``), each grid point's summaries
@@ -42,6 +43,7 @@ from gppo.analysis.frames import (
     GPPO_UNCERTAINTY,
     GRID_AXES,
     GRID_COLUMNS,
+    MODE_COLUMNS,
     TRAIN_LENGTH,
     TRAIN_RETURN,
     TRAINING_COLUMNS,
@@ -210,7 +212,9 @@ def _summaries(
         yield text, values
 
 
-def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, Any]]:
+def _final_rows(
+    run: RunSpec, picked: Run, reader: _Reader, prefix: str = "final"
+) -> list[dict[str, Any]]:
     return [
         {
             **_keys(run),
@@ -219,8 +223,20 @@ def _final_rows(run: RunSpec, picked: Run, reader: _Reader) -> list[dict[str, An
             "gravity_scale": gravity_scale(run.env_id, text),
             **values,
         }
-        for text, values in _summaries(run, picked, reader, "final", run.eval_perturbations)
+        for text, values in _summaries(run, picked, reader, prefix, run.eval_perturbations)
     ]
+
+
+def _mode_rows(
+    run: RunSpec, picked: Run, reader: _Reader, headline: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """The final evaluation's rows in each action mode (:data:`MODE_COLUMNS`); the headline
+    mode's are ``headline``, already read."""
+    rows = []
+    for mode, prefix in run.final_prefixes:
+        found = headline if prefix == "final" else _final_rows(run, picked, reader, prefix)
+        rows += [{**row, "mode": mode} for row in found]
+    return rows
 
 
 def _grid_rows(
@@ -351,7 +367,7 @@ def _provenance(
         "study_file": None if spec.source is None else str(spec.source.resolve()),
         "study_hash": study_hash(plan),
         "planned_runs": len(plan.runs),
-        "evaluation": spec.evaluation.model_dump(mode="json"),
+        "evaluation": spec.evaluation.hashed(),
         **(
             {"evaluate_grid": spec.evaluate_grid.model_dump(mode="json")}
             if spec.evaluate_grid is not None
@@ -419,6 +435,7 @@ def load_results(
     )
     finished = [(cell, picked) for cell, _, picked in picks if picked is not None]
     final_rows: list[dict[str, Any]] = []
+    mode_rows: list[dict[str, Any]] = []
     grid_rows: list[dict[str, Any]] = []
     grid = spec.evaluate_grid
     scales: GridScales = dict(grid.points()) if grid is not None else {}
@@ -430,7 +447,9 @@ def load_results(
         reader = _Reader(store, str(experiment.artifact_location))
         say(f"reading {len(finished)} finished runs of {len(plan.runs)} planned")
         for i, (cell, picked) in enumerate(finished, 1):
-            final_rows += _final_rows(cell, picked, reader)
+            finals = _final_rows(cell, picked, reader)
+            final_rows += finals
+            mode_rows += _mode_rows(cell, picked, reader, finals)
             grid_rows += _grid_rows(cell, picked, reader, scales)
             frame = _episode_frame(cell, picked, reader)
             if frame is not None:
@@ -455,4 +474,6 @@ def load_results(
         grid_axes=tuple(grid.axes) if grid is not None else (),
         grid_episodes=grid.episodes if grid is not None else 0,
         training=_concat(training, TRAINING_COLUMNS),
+        modes=pd.DataFrame(mode_rows, columns=list(MODE_COLUMNS)),
+        action_modes=spec.evaluation.action_modes,
     )

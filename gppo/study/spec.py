@@ -48,6 +48,7 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.catalogue import ConfigEntry, config_entry
 from gppo.algorithms.presets import preset_envs, preset_overrides
 from gppo.arithmetic import Mode
+from gppo.choices import ActionMode
 from gppo.envs.make import check_env_id, make_env
 from gppo.envs.perturbations import SCALE_AXES, apply_perturbation, parse_perturbation, scaled
 from gppo.envs.simulation import check_simulates
@@ -285,7 +286,58 @@ class EvaluationSpec(Section):
     periodic_episodes: Count = 10
     """Episodes of each periodic evaluation, on each evaluation perturbation."""
     deterministic: StrictBool = True
-    """Act with the policy's mean action (``true``) or sample from the policy."""
+    """Act with the policy's mean action (``true``) or sample from the policy; the short form
+    of ``modes: [mean]`` and ``modes: [sampled]``."""
+    modes: tuple[ActionMode, ...] | None = None
+    """The action modes of the final evaluation, each a whole evaluation of its own
+    (``episodes`` on every evaluation perturbation): ``mean`` (the mean action), ``sampled``
+    (a draw as the policy samples in training), ``authors`` (a draw by the GPPO authors'
+    sampler; a Gaussian policy's draw is ``sampled``). The first is the study's headline mode:
+    periodic evaluations, the evaluation grid and the report's main tables use it. Default:
+    ``[mean]``, or ``[sampled]`` with ``deterministic: false``."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_form(cls, data: Any) -> Any:
+        # One spelling per meaning: a single mode is stored as ``deterministic``, so that a
+        # study that lists it has the hash of one that says ``deterministic`` (or neither).
+        if not isinstance(data, Mapping) or "modes" not in data:
+            return data
+        if "deterministic" in data:
+            raise FieldError(
+                "give the action modes in modes, or deterministic, not both", ("deterministic",)
+            )
+        modes = data["modes"]
+        single = {("mean",): True, ("sampled",): False}
+        if isinstance(modes, list | tuple) and tuple(modes) in single:
+            rest = {k: v for k, v in data.items() if k != "modes"}
+            return {**rest, "deterministic": single[tuple(modes)]}
+        return data
+
+    @field_validator("modes")
+    @classmethod
+    def _distinct_modes(cls, modes: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        if modes is not None:
+            if not modes:
+                raise FieldError("list at least one action mode, or leave the key out")
+            check_distinct(list(modes), lambda i: (i,))
+        return modes
+
+    @property
+    def action_modes(self) -> tuple[ActionMode, ...]:
+        """The final evaluation's modes, the headline first."""
+        if self.modes is not None:
+            return self.modes
+        return ("mean",) if self.deterministic else ("sampled",)
+
+    def hashed(self) -> dict[str, Any]:
+        """The section as JSON data, as a run's hash and a report's provenance take it:
+        without ``modes`` where the study leaves it out, so that studies written before it
+        existed keep their hashes."""
+        data = self.model_dump(mode="json")
+        if data["modes"] is None:
+            del data["modes"]
+        return data
 
 
 #: A scale of a dynamics parameter: a finite positive number (``0.5``, ``2``).

@@ -74,7 +74,7 @@ class TuningJob:
             "space": {k: v.model_dump(mode="json") for k, v in t.space.items()},
             "objective": t.objective,
             "evaluate": list(t.evaluate),
-            "evaluation": self.evaluation.model_dump(mode="json"),
+            "evaluation": self.evaluation.hashed(),
         }
 
     @property

@@ -88,7 +88,7 @@ def trial_plan(job: TuningJob, params: Mapping[str, Any], seed: int) -> RunPlan:
         EvaluationPlan(
             tuple(parse_perturbation(text) for text in t.evaluate),
             job.evaluation.episodes,
-            job.evaluation.deterministic,
+            job.evaluation.action_modes[:1],  # a trial's objective: the headline mode
             job.evaluation.every,
             job.evaluation.periodic_episodes,
         ),
