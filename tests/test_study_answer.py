@@ -66,6 +66,10 @@ def _expected(report: Path) -> dict[str, float]:
         out[f"p_improvement/{r.x}/{r.y}"] = r.point
         out[f"p_improvement_low/{r.x}/{r.y}"] = r.low
         out[f"p_improvement_high/{r.x}/{r.y}"] = r.high
+    for r in _csv(report, "seeds").itertuples():
+        out[f"seeds_separation/{r.first}/{r.second}/{r.task}"] = r.separation_at_largest
+        if r.seeds:
+            out[f"seeds_needed/{r.first}/{r.second}/{r.task}"] = float(r.seeds)
     return out
 
 
@@ -76,7 +80,9 @@ def _check_against_report(root: Path, seeds: int) -> dict[str, float]:
     client, parent = _parent(root)
     metrics = {k: v for k, v in parent.data.metrics.items() if not k.startswith("system/")}
     expected = _expected(report)
-    assert len(expected) == 2 * 2 * 3 + 3, sorted(expected)
+    # IQMs of 2 algorithms x 2 variants with CIs, P(improvement) with its CI, the seeds of
+    # the one pair (its separation share, and the count where one separates).
+    assert len(expected) in (2 * 2 * 3 + 3 + 1, 2 * 2 * 3 + 3 + 2), sorted(expected)
     assert metrics == expected
     for r in _csv(report, "final").itertuples():
         assert r.runs == seeds

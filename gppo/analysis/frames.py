@@ -128,6 +128,8 @@ class StudyFrames:
         modes: the final evaluation summaries in every action mode the study evaluates in
             (:data:`MODE_COLUMNS`; the headline mode's rows are :attr:`final`'s).
         action_modes: the study's action modes, the headline first; ``()`` where not known.
+        entries: per row of :attr:`algorithms`, its algorithm and protocol (the entry's
+            preset, or ``ours`` without one); empty where not known.
     """
 
     study: str
@@ -147,6 +149,7 @@ class StudyFrames:
     training: pd.DataFrame = field(default_factory=lambda: empty_frame(TRAINING_COLUMNS))
     modes: pd.DataFrame = field(default_factory=lambda: empty_frame(MODE_COLUMNS))
     action_modes: tuple[str, ...] = ()
+    entries: Mapping[str, tuple[str, str]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name, columns in (

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gppo.analysis import figures, paper, summary, tables
+from gppo.analysis import figures, paper, protocols, seeds_needed, summary, tables
 from gppo.analysis.behaviour import still_runs
 from gppo.analysis.document import html_document, markdown
 from gppo.analysis.frames import StudyFrames
@@ -250,6 +250,13 @@ def _write(frames: StudyFrames, folder: Path, options: ReportOptions, say: Stage
         made["paper"] = paper.comparison_table(
             reference, est.final, est.evaluation, _budgets(frames), settings
         )
+        if protocols.protocol_pairs(protocols.frames_entries(frames)):
+            say("GPPO against PPO protocol by protocol")
+            made["protocols"] = protocols.protocol_table(frames, reference, settings)
+    say("how many seeds each comparison needs")
+    seeds = seeds_needed.seeds_data(frames, ref_pert, settings)
+    if not seeds.empty:
+        made["seeds"] = seeds_needed.seeds_table(seeds, ref_pert)
     say("tables")
     (folder / "tables").mkdir()
     for table in made.values():

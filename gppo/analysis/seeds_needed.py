@@ -25,8 +25,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
+from gppo.analysis import scores as scores_of
+from gppo.analysis import stats
+from gppo.analysis.document import Section
+from gppo.analysis.frames import StudyFrames
+from gppo.analysis.settings import Settings
 from gppo.analysis.stats import iqm
+from gppo.analysis.tables import Table, interval
 
 #: Seed counts a simulated study may have, in increasing order.
 SEED_COUNTS = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 70, 100)
@@ -160,3 +167,141 @@ def seeds_to_separate(
         else:
             lo = mid + 1
     return SeedsNeeded(ordered[hi], dict(sorted(seen.items())), power)
+
+
+def seeds_data(frames: StudyFrames, perturbation: str, settings: Settings) -> pd.DataFrame:
+    """Per task and pair of algorithms with runs of both (in the study's order): the seeds
+    the pair needs by the final scores on ``perturbation`` (each run's final evaluation mean
+    return, the report's score), the separation shares evaluated, and the probability of
+    improvement at the observed runs with its stratified-bootstrap CI.
+
+    Columns: ``task`` (the task's label in the report), ``env``, ``train_perturbation``,
+    ``first``, ``second``, ``runs_first``, ``runs_second``, ``seeds`` (``0`` where not within
+    :data:`SEED_COUNTS`), ``largest`` (the largest count searched),
+    ``separation_at_largest``, ``improvement``, ``improvement_low``, ``improvement_high``.
+    """
+    final = frames.final[frames.final["eval_perturbation"] == perturbation]
+    rows = []
+    for (env, pert), task in final.groupby(["env", "train_perturbation"], sort=False):
+        scores = {
+            name: runs.sort_values("seed")["return_mean"].to_numpy(dtype=np.float64)[:, None]
+            for name, runs in task.groupby("algorithm", sort=False)
+        }
+        present = [a for a in frames.algorithms if a in scores]
+        for i, first in enumerate(present):
+            for second in present[i + 1 :]:
+                a, b = scores[first], scores[second]
+                answer = seeds_to_separate(a, b, seed=settings.seed)
+                estimate = f"seeds/{env}/{pert}/{first}/{second}"
+                improvement = stats.interval_estimates(
+                    (a, b),
+                    lambda x, y: stats.improvement_probabilities(x, y),
+                    reps=settings.reps,
+                    seed=settings.seed,
+                    label=estimate,
+                    confidence=settings.confidence,
+                )
+                rows.append(
+                    {
+                        "task": scores_of.label(frames, scores_of.Task(str(env), str(pert))),
+                        "env": env,
+                        "train_perturbation": pert,
+                        "first": first,
+                        "second": second,
+                        "runs_first": len(a),
+                        "runs_second": len(b),
+                        "seeds": answer.seeds or 0,
+                        "largest": SEED_COUNTS[-1],
+                        "separation_at_largest": answer.separation[SEED_COUNTS[-1]],
+                        "improvement": float(improvement.point[0]),
+                        "improvement_low": float(improvement.low[0]),
+                        "improvement_high": float(improvement.high[0]),
+                    }
+                )
+    return pd.DataFrame(rows, columns=list(SEEDS_COLUMNS))
+
+
+#: The columns of :func:`seeds_data`.
+SEEDS_COLUMNS = (
+    "task",
+    "env",
+    "train_perturbation",
+    "first",
+    "second",
+    "runs_first",
+    "runs_second",
+    "seeds",
+    "largest",
+    "separation_at_largest",
+    "improvement",
+    "improvement_low",
+    "improvement_high",
+)
+
+
+def seeds_table(data: pd.DataFrame, perturbation: str) -> Table:
+    """:func:`seeds_data` as a report table."""
+    display = pd.DataFrame(
+        {
+            "task": list(data["task"]),
+            "X vs Y": [f"{a} vs {b}" for a, b in zip(data["first"], data["second"], strict=True)],
+            "runs": [
+                f"{a} / {b}" for a, b in zip(data["runs_first"], data["runs_second"], strict=True)
+            ],
+            "P(X > Y)": [
+                interval(p, lo, hi, 2, 2)
+                for p, lo, hi in zip(
+                    data["improvement"],
+                    data["improvement_low"],
+                    data["improvement_high"],
+                    strict=True,
+                )
+            ],
+            "seeds to separate the IQMs": [
+                str(int(n)) if n else f"more than {int(top)}"
+                for n, top in zip(data["seeds"], data["largest"], strict=True)
+            ],
+        }
+    )
+    return Table(
+        "seeds",
+        f"How many seeds each comparison needs (final scores on {perturbation})",
+        data,
+        display,
+        (
+            f"Seeds per algorithm at which {POWER:.0%} of simulated studies, each drawing that "
+            "many runs with replacement from the observed ones, have IQM intervals (95%, "
+            f"stratified bootstrap of {RESAMPLES} resamples) that do not overlap; "
+            f"{DRAWS} simulated studies per count, counts searched among "
+            f"{', '.join(map(str, SEED_COUNTS))}.",
+        ),
+    )
+
+
+def seeds_section(table: Table) -> Section:
+    """What the seeds table says and how it is computed, in words a reader can check."""
+    data = table.data
+    unresolved = data[data["seeds"] == 0]
+    return Section(
+        "How many seeds",
+        (
+            "Would more seeds have told the algorithms apart? For each pair of algorithms on "
+            "each task, larger studies are simulated from the runs themselves: a study of n "
+            "seeds draws n runs of each algorithm with replacement from its observed runs, and "
+            "its two IQM intervals are computed as this report computes them. The table gives "
+            f"the smallest n at which {POWER:.0%} of {DRAWS} such studies have intervals that do "
+            "not overlap, and the probability of improvement of the observed runs. It takes the "
+            "observed runs for the whole truth about each algorithm, so with few runs the "
+            "answer is a guide to the next study's size, not a promise; scores that are the "
+            "same for both algorithms never separate.",
+            *(
+                (
+                    f"{len(unresolved)} of {len(data)} comparisons would not separate even at "
+                    f"{SEED_COUNTS[-1]} seeds.",
+                )
+                if len(unresolved)
+                else ()
+            ),
+        ),
+        (table,),
+    )

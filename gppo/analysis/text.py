@@ -17,7 +17,9 @@ from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
 from gppo.analysis.grid import grid_tasks
 from gppo.analysis.paper import Reference, findings
+from gppo.analysis.protocols import protocols_section
 from gppo.analysis.scores import KNOWN_RETURN_RANGE, label, reference_perturbation, tasks
+from gppo.analysis.seeds_needed import seeds_section
 from gppo.analysis.settings import Settings
 from gppo.analysis.summary import Estimates
 from gppo.analysis.tables import Table
@@ -475,7 +477,11 @@ def sections(
         improvement(made, drawn),
         curves(settings, drawn, "gppo_uncertainty" in drawn),
     ]
+    if "seeds" in made:
+        out.append(seeds_section(made["seeds"]))
     if reference is not None:
         out.append(comparison(reference, frames, made, settings))
+    if "protocols" in made:
+        out.append(protocols_section(made["protocols"], frames))
     out.append(provenance(frames))
     return out

@@ -13,7 +13,11 @@ After ``gppo-study run`` and ``gppo-study report`` the study's parent run (``gpp
   report's grid table;
 - ``p_improvement/<x>/<y>`` with ``p_improvement_low/...`` and ``p_improvement_high/...``:
   P(a run of x beats a run of y) averaged over the tasks both have, as the report's
-  improvement table's "all tasks" row.
+  improvement table's "all tasks" row;
+- ``seeds_needed/<x>/<y>/<task>``: the seeds per algorithm at which x's and y's IQM intervals
+  would be expected to separate (:mod:`gppo.analysis.seeds_needed`; left out where even the
+  largest count searched does not), and ``seeds_separation/<x>/<y>/<task>``, the share of
+  simulated studies of that largest count that separate, as the report's seeds table.
 
 After ``run`` the CIs are a draft (``report --quick``'s resamples, :func:`answer_study`);
 after ``report`` they are the report's. Names go through
@@ -41,8 +45,9 @@ from pathlib import Path
 
 from mlflow.entities import Metric
 
-from gppo.analysis import grid, summary
+from gppo.analysis import grid, seeds_needed, summary
 from gppo.analysis.frames import StudyFrames
+from gppo.analysis.scores import reference_perturbation
 from gppo.analysis.settings import Settings
 from gppo.study.plan import Plan
 from gppo.study.spec import StudySpec
@@ -91,6 +96,12 @@ def headline(frames: StudyFrames, settings: Settings, by: str) -> Answer:
             ("p_improvement_high", r.high),
         ):
             metrics[metric_key(name, str(r.x), str(r.y))] = float(value)
+    seeds = seeds_needed.seeds_data(frames, reference_perturbation(frames), settings)
+    for r in seeds.itertuples():
+        where = (str(r.first), str(r.second), str(r.task))
+        metrics[metric_key("seeds_separation", *where)] = float(r.separation_at_largest)
+        if r.seeds:
+            metrics[metric_key("seeds_needed", *where)] = float(r.seeds)
     tags = {
         tag("answer.by"): by,
         tag("answer.runs"): str(len(frames.finished)),

@@ -476,4 +476,5 @@ def load_results(
         training=_concat(training, TRAINING_COLUMNS),
         modes=pd.DataFrame(mode_rows, columns=list(MODE_COLUMNS)),
         action_modes=spec.evaluation.action_modes,
+        entries={a.key: (a.name, a.preset or "ours") for a in spec.algorithms},
     )
