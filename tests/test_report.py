@@ -48,7 +48,8 @@ def _digests(folder: Path) -> dict[str, str]:
 
 def test_the_report_holds_every_table_and_figure(report: Path) -> None:
     names = set(_digests(report))
-    for table in ("final", "aggregate", "evaluation", "robustness", "improvement", "paper", "runs"):
+    tables = ("final", "aggregate", "evaluation", "robustness", "improvement", "paper", "runs")
+    for table in (*tables, "seeds", "protocols"):
         assert {f"tables/{table}.{ext}" for ext in ("md", "tex", "csv")} <= names
     for figure in (
         "learning_curves",
@@ -61,7 +62,14 @@ def test_the_report_holds_every_table_and_figure(report: Path) -> None:
         assert {f"figures/{figure}.png", f"figures/{figure}.pdf"} <= names
     assert {"report.md", "report.html", "provenance.json", "tables/curves.csv"} <= names
     text = (report / "report.md").read_text()
-    for heading in ("Final performance", "Robustness", "Beside the paper", "Provenance"):
+    for heading in (
+        "Final performance",
+        "Robustness",
+        "How many seeds",
+        "Beside the paper",
+        "Beside the paper, protocol by protocol",
+        "Provenance",
+    ):
         assert f"## {heading}" in text
     assert "200 resamples" in text
     # What the paper comparison says, in words, under its section.

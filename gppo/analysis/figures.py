@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,8 +94,15 @@ def _band(
     ax.fill_between(x, frame["low"], frame["high"], color=colour, alpha=0.2, linewidth=0)
 
 
-def learning_curves(curves: pd.DataFrame, colours: dict[str, Any]) -> Figure | None:
-    """IQM training return over seeds against env steps or episodes, one panel per task."""
+def learning_curves(
+    curves: pd.DataFrame,
+    colours: dict[str, Any],
+    published: Mapping[str, Mapping[str, float]] | None = None,
+) -> Figure | None:
+    """IQM training return over seeds against env steps or episodes, one panel per task; with
+    ``published`` (per task label, per algorithm, a paper's final value) each of those values
+    as a labelled horizontal line: a level to read the curves against, not a point on their
+    axis (a paper's budget is its own)."""
     returns = curves[curves["metric"] == TRAIN_RETURN]
     if returns.empty:
         return None
@@ -105,6 +112,16 @@ def learning_curves(curves: pd.DataFrame, colours: dict[str, Any]) -> Figure | N
         mine = returns[returns["label"] == task]
         for algorithm, group in mine.groupby("algorithm", sort=False):
             _band(ax, group["x"], group, colours[str(algorithm)], str(algorithm))
+        for i, (algorithm, value) in enumerate((published or {}).get(task, {}).items()):
+            style = ("--", ":")[i % 2]
+            ax.axhline(value, color="black", linestyle=style, linewidth=1.0)
+            ax.annotate(
+                f"paper's final {algorithm.upper()}",
+                (0.01, value),
+                xycoords=("axes fraction", "data"),
+                fontsize="x-small",
+                va="bottom",
+            )
         ax.set_title(task, fontsize="medium")
         ax.set_xlabel(str(mine["axis"].iloc[0]))
         ax.set_ylabel("training return (IQM)")

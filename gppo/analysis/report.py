@@ -32,7 +32,7 @@ from gppo.analysis.behaviour import still_runs
 from gppo.analysis.document import html_document, markdown
 from gppo.analysis.frames import StudyFrames
 from gppo.analysis.grid import grid_tasks
-from gppo.analysis.scores import label, reference_perturbation
+from gppo.analysis.scores import Task, label, reference_perturbation
 from gppo.analysis.settings import Settings
 from gppo.analysis.text import sections
 from gppo.errors import UsageError
@@ -158,12 +158,33 @@ def write_report(
     return out
 
 
+def _published(
+    reference: paper.Reference | None, frames: StudyFrames
+) -> dict[str, dict[str, float]]:
+    """Per task label (the environments trained under nominal dynamics), the reference's
+    final IQM of each algorithm it reports there."""
+    out: dict[str, dict[str, float]] = {}
+    for cell in reference.cells if reference is not None else ():
+        if cell.env in frames.envs and "nominal" in frames.train_perturbations:
+            task = label(frames, Task(cell.env, "nominal"))
+            out.setdefault(task, {})[cell.algorithm] = cell.iqm
+    return out
+
+
 def _figures(
-    est: summary.Estimates, frames: StudyFrames, folder: Path, say: StageSink
+    est: summary.Estimates,
+    frames: StudyFrames,
+    folder: Path,
+    say: StageSink,
+    reference: paper.Reference | None = None,
 ) -> dict[str, figures.FigureFile]:
     colours = figures.palette(frames.algorithms)
+    published = _published(reference, frames)
     drawn = {
-        "learning_curves": (figures.learning_curves(est.curves, colours), "Learning curves"),
+        "learning_curves": (
+            figures.learning_curves(est.curves, colours, published),
+            "Learning curves",
+        ),
         "aggregate": (figures.interval_estimates(est.aggregate, colours), "Aggregate estimates"),
         "profiles": (figures.performance_profiles(est.profiles, colours), "Performance profiles"),
         "improvement": (figures.improvement(est.improvement), "Probability of improvement"),
@@ -268,7 +289,7 @@ def _write(frames: StudyFrames, folder: Path, options: ReportOptions, say: Stage
             (folder / "tables" / f"{table.name}.{ext}").write_text(render(table), encoding="utf-8")
     curves = tables.Table("curves", "Learning and uncertainty curves", est.curves, est.curves)
     (folder / "tables" / "curves.csv").write_text(tables.to_csv(curves), encoding="utf-8")
-    drawn = _figures(est, frames, folder / "figures", say)
+    drawn = _figures(est, frames, folder / "figures", say, reference)
     parts = sections(frames, est, made, drawn, settings, reference)
     title = f"Report: study {frames.study}"
     (folder / "report.md").write_text(markdown(title, parts), encoding="utf-8")
