@@ -957,6 +957,29 @@ def test_quickstart_study() -> None:
     assert gppo.config["rollout_steps"] == 256
 
 
+def test_the_second_edition_of_the_paper_comparison_pairs_two_protocols() -> None:
+    """GPPO and PPO under the authors' protocol and under ours, 5 seeds, each final evaluation
+    in the authors' mode (the headline) and with the mean action, at nominal and Moon gravity."""
+    spec = load_study(STUDIES / "paper-cpu-2.yaml")
+    plan = expand(spec)
+    assert len(plan.runs) == 4 * 2 * 5
+    entries = {a.key: (a.name, a.preset or "ours") for a in spec.algorithms}
+    assert entries == {
+        "gppo-authors": ("gppo", "authors"),
+        "ppo-authors": ("ppo", "authors"),
+        "gppo": ("gppo", "ours"),
+        "ppo": ("ppo", "ours"),
+    }
+    assert spec.seeds == (0, 1, 2, 3, 4)
+    assert spec.evaluation.action_modes == ("authors", "mean")
+    assert spec.evaluation.episodes == 100
+    assert spec.perturbations.evaluate == ("nominal", "gravity=moon")
+    authors = next(r for r in plan.runs if r.shown == "gppo-authors" and r.env_id == "Walker2d-v5")
+    assert authors.config["component_draw"] == "shared"
+    assert authors.config["sample_noise"] == "latent"
+    assert authors.final_prefixes == (("authors", "final"), ("mean", "final_mean"))
+
+
 def test_paper_study() -> None:
     spec = load_study(STUDIES / "paper.yaml")
     plan = expand(spec)
