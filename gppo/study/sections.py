@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import difflib
 from collections.abc import Callable, Mapping
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, model_validator
 
@@ -23,6 +23,10 @@ def _integral(value: Any) -> Any:
 
 #: A positive integer: ``5`` or ``1e5``, but not ``true``, ``"5"`` or ``2.5``.
 Count = Annotated[StrictInt, BeforeValidator(_integral), Field(gt=0)]
+
+
+#: An item of a list field.
+T = TypeVar("T")
 
 
 class FieldError(UsageError):
@@ -62,6 +66,16 @@ def check_distinct(values: list[Any], path: Callable[[int], Loc]) -> None:
     for i, value in enumerate(values):
         if value in values[:i]:
             raise FieldError(f"{value!r} is listed twice", path(i))
+
+
+def optional_distinct(values: tuple[T, ...] | None, what: str) -> tuple[T, ...] | None:
+    """An optional list field's check: left out (``None``) is fine, listed means at least one
+    item (``what`` says what to list, or that the key can be left out) and no item twice."""
+    if values is not None:
+        if not values:
+            raise FieldError(f"list at least one {what}")
+        check_distinct(list(values), lambda i: (i,))
+    return values
 
 
 def seed_list(seeds: Any, limit: int) -> Any:

@@ -62,6 +62,7 @@ from gppo.study.sections import (
     canonical_perturbations,
     check_distinct,
     distinct_seeds,
+    optional_distinct,
     seed_list,
 )
 from gppo.study.stores import check_syntax, in_memory_sqlite
@@ -317,11 +318,7 @@ class EvaluationSpec(Section):
     @field_validator("modes")
     @classmethod
     def _distinct_modes(cls, modes: tuple[str, ...] | None) -> tuple[str, ...] | None:
-        if modes is not None:
-            if not modes:
-                raise FieldError("list at least one action mode, or leave the key out")
-            check_distinct(list(modes), lambda i: (i,))
-        return modes
+        return optional_distinct(modes, "action mode, or leave the key out")
 
     @property
     def action_modes(self) -> tuple[ActionMode, ...]:
@@ -378,11 +375,7 @@ class GridSpec(Section):
     @field_validator("environments")
     @classmethod
     def _distinct_envs(cls, envs: tuple[str, ...] | None) -> tuple[str, ...] | None:
-        if envs is not None:
-            if not envs:
-                raise FieldError("list at least one environment, or leave the key out for all")
-            check_distinct(list(envs), lambda i: (i,))
-        return envs
+        return optional_distinct(envs, "environment, or leave the key out for all")
 
     @model_validator(mode="after")
     def _some_axis(self) -> Self:
