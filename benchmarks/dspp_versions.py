@@ -49,6 +49,9 @@ def time_version(root: Path, task: str, products: str) -> float:
         text=True,
         check=True,
         env=env,
+        # ``python -c`` puts the working directory first on sys.path: run in the version's own
+        # checkout, or every version imports the caller's.
+        cwd=root,
     )
     return float(done.stdout.strip().splitlines()[-1])
 

@@ -11,7 +11,7 @@ training episodes and the evaluation mean; then whether every seed cleared the d
 - Pendulum-v1: about -200 counts as solved (rl-zoo3 reports about -150 for DDPG at 20k steps);
   threshold -200.
 
-    python benchmarks/learning.py [--seeds 3] [--workers 2]
+    python benchmarks/learning.py [--seeds 3] [--workers 2] [--algorithms ppo gppo ddpg]
 """
 
 from __future__ import annotations
@@ -65,11 +65,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--algorithms", nargs="+", default=[t.algorithm for t in TASKS], help="a subset to run"
+    )
     args = parser.parse_args()
-    jobs = [(t, s) for t in TASKS for s in range(args.seeds)]
+    tasks = [t for t in TASKS if t.algorithm in args.algorithms]
+    jobs = [(t, s) for t in tasks for s in range(args.seeds)]
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(run, *zip(*jobs, strict=True)))
-    for task in TASKS:
+    for task in tasks:
         rows = [r for r in results if r[0] == task]
         evals = [r[3] for r in rows]
         print(f"{task.algorithm} {task.env_id} {task.steps:,} steps, threshold {task.threshold:g}")

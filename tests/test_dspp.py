@@ -11,7 +11,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from gppo.models.gp_actor_critic import GPActorCritic, GPPolicy, Mixture
+from gppo.models.gp_actor_critic import (
+    AUTHORS_SAMPLING,
+    GPActorCritic,
+    GPPolicy,
+    Mixture,
+    Sampling,
+)
 from gppo.models.reference import ReferenceActorCritic, ReferenceSharedTrunk
 
 F64 = torch.float64
@@ -112,6 +118,27 @@ def test_cached_rollout_path_matches_training_path(architecture: str) -> None:
     with torch.no_grad():
         next(model.parameters()).add_(0.1)
     assert policy.factors() is not first  # an in-place update invalidates it
+
+
+@pytest.mark.parametrize("architecture", ["separate", "shared_trunk"])
+@pytest.mark.parametrize("hidden", [(HIDDEN,), (HIDDEN, 3)])
+def test_acting_component_first_draws_what_the_whole_mixture_draws(
+    architecture: str, hidden: tuple[int, ...]
+) -> None:
+    """The acting path carries each input along its drawn component only; from the same
+    generator state it must draw the very action that sampling the whole mixture draws, for
+    both component draws, with and without the likelihood noise, at any depth."""
+    torch.manual_seed(2)
+    model = GPActorCritic(OBS, ACT, architecture, hidden, (4,), M, Q, "mean_field", 1e-3)  # type: ignore[arg-type]
+    x = torch.randn(9, OBS)
+    with torch.no_grad():
+        factors = model.factorise()
+        mixture = model.policy(factors, x)
+        for sampling in (Sampling(), Sampling("shared"), AUTHORS_SAMPLING):
+            whole = sampling.draw(mixture, torch.Generator().manual_seed(5))
+            first = model.sample_policy(factors, x, sampling, torch.Generator().manual_seed(5))
+            torch.testing.assert_close(first, whole)
+        torch.testing.assert_close(model.policy_mean(factors, x), mixture.moments()[0])
 
 
 def test_mixture_sampling_draws_a_component_per_input() -> None:

@@ -12,7 +12,12 @@ from torch import Tensor
 from gppo.algorithms.gppo import build_modules, gppo_loss
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.errors import NumericalError
-from gppo.models.dspp import InverseCholeskyFactor, KernelMarginals, SigmaPointLayer
+from gppo.models.dspp import (
+    KernelMarginals,
+    SigmaPointLayer,
+    WhitenedFactor,
+    log_floor,
+)
 from gppo.models.gp_actor_critic import GPActorCritic, Mixture
 
 F64 = torch.float64
@@ -98,30 +103,47 @@ def test_entropy_lower_bound_against_monte_carlo_and_closed_forms() -> None:
     torch.testing.assert_close(far.entropy_lower_bound(), separated - (1 - math.log(2)))
 
 
-def test_fused_kernel_backward_matches_autograd() -> None:
-    torch.manual_seed(0)
-    shapes = [(3, 20, 7), (3, 7, 5), (3, 5, 5), (3, 5, 1), (3, 5, 1)]
-    inputs = [0.3 * torch.randn(s, dtype=F64, requires_grad=True) for s in shapes]
-    mean, var = KernelMarginals.apply(*inputs)
-    g_mean, g_var = torch.randn_like(mean), torch.randn_like(var)
-    grads = torch.autograd.grad((mean * g_mean).sum() + (var * g_var).sum(), inputs)
-    x_aug, z_aug, l_inv_t, alpha, c = inputs
+def _kernel_inputs(d: int, n: int, e: int, m: int, seed: int = 0) -> list[Tensor]:
+    """Leaves of a KernelMarginals call: ``x_aug (d, n, e)``, ``z_aug (d, e, m)``,
+    ``l_inv_t (d, m, m)``, ``alpha (d, m, 1)`` and ``c (d, m, 1)``, float64."""
+    g = torch.Generator().manual_seed(seed)
+    shapes = [(d, n, e), (d, e, m), (d, m, m), (d, m, 1), (d, m, 1)]
+    return [(0.3 * torch.randn(s, generator=g, dtype=F64)).requires_grad_() for s in shapes]
+
+
+def _kernel_call(leaves: list[Tensor]) -> tuple[Tensor, Tensor]:
+    x_aug, z_aug, l_inv_t, alpha, c = leaves
+    l_inv_t_alpha = torch.cat([l_inv_t, alpha], dim=-1)
+    out: tuple[Tensor, Tensor] = KernelMarginals.apply(x_aug, z_aug, l_inv_t_alpha, c)
+    return out
+
+
+def _kernel_by_autograd(leaves: list[Tensor]) -> tuple[Tensor, Tensor]:
+    """The same marginals in plain tensor algebra: mean ``k alpha``, var ``|k L^-T|^2 c``."""
+    x_aug, z_aug, l_inv_t, alpha, c = leaves
     k = torch.exp(x_aug @ z_aug)
-    ref_mean, ref_var = (k @ alpha).squeeze(-1), ((k @ l_inv_t).square() @ c).squeeze(-1)
-    ref = torch.autograd.grad((ref_mean * g_mean).sum() + (ref_var * g_var).sum(), inputs)
+    return (k @ alpha).squeeze(-1), ((k @ l_inv_t).square() @ c).squeeze(-1)
+
+
+def test_fused_kernel_backward_matches_autograd() -> None:
+    leaves = _kernel_inputs(3, 20, 7, 5)
+    mean, var = _kernel_call(leaves)
+    g_mean, g_var = torch.randn_like(mean), torch.randn_like(var)
+    grads = torch.autograd.grad((mean * g_mean).sum() + (var * g_var).sum(), leaves)
+    ref_mean, ref_var = _kernel_by_autograd(leaves)
+    ref = torch.autograd.grad((ref_mean * g_mean).sum() + (ref_var * g_var).sum(), leaves)
     torch.testing.assert_close(mean, ref_mean)
     torch.testing.assert_close(var, ref_var)
     for ours, theirs in zip(grads, ref, strict=True):
         torch.testing.assert_close(ours, theirs)
     # Central differences along a random direction, independent of autograd: the directional
     # derivative of <g, outputs> must equal <grads, direction>.
-    direction = [torch.randn_like(x) for x in inputs]
+    direction = [torch.randn_like(x) for x in leaves]
     eps = 1e-6
 
     def objective(step: float) -> torch.Tensor:
         with torch.no_grad():
-            shifted = [x + step * v for x, v in zip(inputs, direction, strict=True)]
-            m, v = KernelMarginals.apply(*shifted)
+            m, v = _kernel_call([x + step * u for x, u in zip(leaves, direction, strict=True)])
         return (m * g_mean).sum() + (v * g_var).sum()
 
     numeric = (objective(eps) - objective(-eps)) / (2 * eps)
@@ -129,40 +151,64 @@ def test_fused_kernel_backward_matches_autograd() -> None:
     torch.testing.assert_close(analytic, numeric, rtol=1e-6, atol=1e-8)
 
 
+def test_the_kernel_floor_changes_nothing_but_the_speed_of_exp() -> None:
+    # Inputs so far from the inducing points that log k is about -700: every kernel value is
+    # below float32's smallest normal number, where x86 exp leaves its fast path.
+    for dtype in (torch.float32, F64):
+        floor = log_floor(dtype)
+        assert math.exp(floor) >= torch.finfo(dtype).tiny
+        assert math.exp(floor) < 2 * torch.finfo(dtype).tiny
+    torch.manual_seed(0)
+    layer = SigmaPointLayer(4, 3, 16, 4, "linear", "mean_field", first=True, jitter=1e-4)
+    x = torch.full((5, 4), 30.0, requires_grad=True)
+    factors = layer.factorise()
+    mean, var = layer.marginals(factors, x)
+    # The posterior far away is the prior: the mean function and k(x, x) + jitter.
+    torch.testing.assert_close(mean, layer.prior_mean(x), rtol=0, atol=1e-30)
+    torch.testing.assert_close(var, factors.prior_var.expand(-1, 5), rtol=0, atol=1e-30)
+    (mean.sum() + var.sum()).backward()
+    assert x.grad is not None
+    assert torch.isfinite(x.grad).all()
+    # Only the mean function's gradient is left: the kernel's is below 1e-30.
+    torch.testing.assert_close(
+        x.grad, layer.mean_weight.sum(0).expand(5, -1).detach(), rtol=0, atol=1e-30
+    )
+
+
 def test_fused_kernel_backward_runs_once_and_says_so_if_asked_twice() -> None:
     # The backward reuses a saved buffer: a second backward must fail loudly, never quietly
     # return gradients computed from the overwritten buffer.
-    torch.manual_seed(0)
-    shapes = [(2, 6, 4), (2, 4, 3), (2, 3, 3), (2, 3, 1), (2, 3, 1)]
-    inputs = [0.3 * torch.randn(s, dtype=F64, requires_grad=True) for s in shapes]
-    mean, var = KernelMarginals.apply(*inputs)
+    leaves = _kernel_inputs(2, 6, 4, 3)
+    mean, var = _kernel_call(leaves)
     (mean.sum() + var.sum()).backward(retain_graph=True)
     with pytest.raises(RuntimeError, match="inplace"):
         (mean.sum() + var.sum()).backward()
 
 
-def test_inverse_cholesky_factor_gradient_matches_autograd_through_the_factorisation() -> None:
-    torch.manual_seed(0)
-    base = torch.randn(3, 9, 9, dtype=F64)
+def test_whitened_factor_gradient_matches_autograd_through_the_factorisation() -> None:
+    g = torch.Generator().manual_seed(0)
+    base = torch.randn(3, 9, 9, generator=g, dtype=F64)
     k = (base @ base.transpose(-1, -2) + 0.5 * torch.eye(9, dtype=F64)).requires_grad_()
-    g = torch.randn(3, 9, 9, dtype=F64)
-    chol = torch.linalg.cholesky(k.detach())
-    ours = InverseCholeskyFactor.apply(k, chol)
-    (d_ours,) = torch.autograd.grad((ours * g).sum(), k)
-    ref_chol = torch.linalg.cholesky(k)
+    m = torch.randn(3, 9, generator=g, dtype=F64).requires_grad_()
+    ours = WhitenedFactor.apply(k, torch.linalg.cholesky(k.detach()), m)
     eye = torch.eye(9, dtype=F64).expand(3, 9, 9)
-    ref = torch.linalg.solve_triangular(ref_chol, eye, upper=False).transpose(-1, -2)
-    (d_ref,) = torch.autograd.grad((ref * g).sum(), k)
+    x_t = torch.linalg.solve_triangular(torch.linalg.cholesky(k), eye, upper=False).mT
+    ref = torch.cat([x_t, x_t @ m.unsqueeze(-1)], dim=-1)
     torch.testing.assert_close(ours, ref)
+    weights = torch.randn(ours.shape, generator=g, dtype=F64)
+    d_ours = torch.autograd.grad((ours * weights).sum(), (k, m))
+    d_ref = torch.autograd.grad((ref * weights).sum(), (k, m))
     # autograd's Cholesky gradient is the symmetrised one; so is ours.
-    torch.testing.assert_close(d_ours, d_ref)
-    assert torch.autograd.gradcheck(
-        lambda m: InverseCholeskyFactor.apply(
-            0.5 * (m + m.transpose(-1, -2)),
-            torch.linalg.cholesky(0.5 * (m + m.transpose(-1, -2)).detach()),
-        ),
-        (k.detach()[:1].clone().requires_grad_(),),
-    )
+    for a, b in zip(d_ours, d_ref, strict=True):
+        torch.testing.assert_close(a, b)
+
+    def symmetric_input(k_raw: Tensor, m_raw: Tensor) -> Tensor:
+        k_sym = 0.5 * (k_raw + k_raw.transpose(-1, -2))
+        out: Tensor = WhitenedFactor.apply(k_sym, torch.linalg.cholesky(k_sym.detach()), m_raw)
+        return out
+
+    leaves = (k.detach()[:1].clone().requires_grad_(), m.detach()[:1].clone().requires_grad_())
+    assert torch.autograd.gradcheck(symmetric_input, leaves)
 
 
 def test_jitter_is_raised_until_the_factorisation_succeeds_then_fails_clearly() -> None:

@@ -30,7 +30,9 @@ SIZES = {"walker2d": (17, 6), "humanoid": (348, 17)}
 M, Q = 128, 8
 
 
-def _model(obs_dim: int, act_dim: int, jitter: float) -> GPActorCritic:
+def _model(
+    obs_dim: int, act_dim: int, jitter: float, raw_lengthscale: float | None = None
+) -> GPActorCritic:
     torch.manual_seed(0)
     model = GPActorCritic(
         obs_dim, act_dim, "separate", (act_dim,), (act_dim,), M, Q, "mean_field", jitter
@@ -41,6 +43,10 @@ def _model(obs_dim: int, act_dim: int, jitter: float) -> GPActorCritic:
                 p.uniform_(0.02, 1.0)
             elif name.endswith("variational_mean"):
                 p.normal_()
+            elif name.endswith("raw_lengthscale") and raw_lengthscale is not None:
+                # Long lengthscales couple the inducing points: K_zz as ill-conditioned as
+                # the jitter lets it be.
+                p.fill_(raw_lengthscale)
     return model
 
 
@@ -67,6 +73,49 @@ def _loss_and_grads(
         name: p.grad.detach().clone() for name, p in model.named_parameters() if p.grad is not None
     }
     return loss.detach(), pol.var.detach(), pol.mean.detach(), grads
+
+
+@pytest.mark.parametrize(
+    ("size", "raw_lengthscale"), [("walker2d", None), ("humanoid", None), ("walker2d", 5.0)]
+)
+@pytest.mark.parametrize("jitter", [1e-2, 1e-4])
+def test_the_float32_path_holds_against_float64_on_stress_inputs(
+    size: str, raw_lengthscale: float | None, jitter: float
+) -> None:
+    """On every CPU (the bfloat16 test below needs matrix units): the float32 forward and
+    gradients of the whole loss, inputs on inducing points included, against float64; also
+    with lengthscales of ~5, where K_zz is as ill-conditioned as the jitter allows."""
+    obs_dim, act_dim = SIZES[size]
+    n = 96 if size == "humanoid" else 192
+    model = _model(obs_dim, act_dim, jitter, raw_lengthscale)
+    obs = _inputs(model, obs_dim, n)
+    g = torch.Generator().manual_seed(2)
+    actions, targets = torch.randn(n, act_dim, generator=g), torch.randn(n, generator=g)
+    reference = _model(obs_dim, act_dim, jitter, raw_lengthscale).to(torch.float64)
+    ref_loss, ref_var, ref_mean, ref_grads = _loss_and_grads(
+        reference, obs.double(), actions.double(), targets.double()
+    )
+    model.set_gradient_products("float32")
+    loss32, var32, mean32, grads32 = _loss_and_grads(model, obs, actions, targets)
+    # Measured: variances within 2.3e-5 of float64 (relative), long lengthscales included; the
+    # quadratic form k^T (L^-T (S - I) L^-1) k of the variance was off by 1.4e-2 there.
+    torch.testing.assert_close(var32.double(), ref_var, rtol=2e-4, atol=0.0)
+    # Means: within 1e-4 (absolute); 5e-4 at long lengthscales and jitter 1e-4, where
+    # alpha = L^-T m itself carries K_zz's conditioning (the code before measured the same).
+    mean_atol = 1e-4 if raw_lengthscale is None else 1e-3
+    torch.testing.assert_close(mean32.double(), ref_mean, rtol=0.0, atol=mean_atol)
+    torch.testing.assert_close(loss32.double(), ref_loss, rtol=1e-5, atol=0.0)
+    assert grads32.keys() == ref_grads.keys()
+    # Measured: at most 8e-4 (Walker2d-v5; long lengthscales 7e-4) and 3e-2 (Humanoid-v5: the
+    # first layer's 348 lengthscales, and the mixture weights); a kernel layout that computed
+    # the lengthscales' gradient as a difference of large sums measured 3e-3 and 0.15, the
+    # quadratic-form variance 1.1e-2 at long lengthscales.
+    tolerance = {"walker2d": 2e-3, "humanoid": 6e-2}[size]
+    for name, ref in ref_grads.items():
+        scale = ref.norm().item()
+        if scale > 0.0:
+            err = (grads32[name].double() - ref).norm().item() / scale
+            assert err < tolerance, f"{name}: float32 gradient off by {err:.1e} of its norm"
 
 
 @pytest.mark.parametrize("size", sorted(SIZES))

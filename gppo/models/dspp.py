@@ -31,6 +31,7 @@ small matrix products per layer.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -45,6 +46,18 @@ from gppo.models.matmul_precision import ResolvedArithmetic, products_in
 log = logging.getLogger(__name__)
 
 MeanKind = Literal["linear", "constant"]
+
+
+def log_floor(dtype: torch.dtype) -> float:
+    """The log-kernel's floor: just above the log of ``dtype``'s smallest normal number.
+
+    On x86 CPUs PyTorch's vectorised ``exp`` leaves its fast path for arguments whose result
+    is below the smallest normal number (about -87.3 in float32) and runs 10-25x slower there
+    (``benchmarks/gppo_speed.py``); in 348 dimensions (Humanoid-v5) most of a layer's kernel
+    lies there. Flooring the argument first changes no kernel value by more than ~1e-38
+    (float32) or ~1e-307 (float64): the kernel is that small or smaller either way.
+    """
+    return math.log(torch.finfo(dtype).tiny) + 0.5
 
 
 def _inv_softplus(x: float) -> float:
@@ -62,8 +75,9 @@ class LayerFactors:
             point: ``log k(x, z) = [x / l, -|x / l|^2 / 2, 1] . z_aug`` (see :meth:`marginals`).
         inv_lengthscale: ``(D, 1, d)``.
         prior_var: ``(D, 1)`` ``k(x, x) + jitter``, the same for every input (RBF).
-        l_inv_t: ``(D, M, M)`` the transpose of ``L^-1``, ``L L^T = K_zz + jitter I``.
-        alpha: ``(D, M, 1)`` ``L^-T m``: the mean is ``mu(x) + K_xz alpha``.
+        l_inv_t_alpha: ``(D, M, M + 1)`` ``[L^-T | alpha]`` with ``L L^T = K_zz + jitter I``
+            and ``alpha = L^-T m``: the mean is ``mu(x) + K_xz alpha``, and ``a = L^-1 K_zx``
+            the whitened kernel of the variance.
         var_weights: ``(D, M, 1)`` ``S_mm - 1`` (mean-field) or ``None`` (full).
         chol_s: ``(D, M, M)`` ``C`` with ``S = C C^T`` (full) or ``None``.
         jitter: the jitter that was added (after any retries).
@@ -72,11 +86,28 @@ class LayerFactors:
     z_aug: Tensor
     inv_lengthscale: Tensor
     prior_var: Tensor
-    l_inv_t: Tensor
-    alpha: Tensor
+    l_inv_t_alpha: Tensor
     var_weights: Tensor | None
     chol_s: Tensor | None
     jitter: float
+
+
+def augmented_inputs(factors: LayerFactors, x: Tensor) -> Tensor:
+    """``(B, d) -> (D, B, d + 2)`` the rows ``[x / l, -|x / l|^2 / 2, 1]`` that meet
+    ``factors.z_aug`` in the log-kernel."""
+    xs = x.unsqueeze(0) * factors.inv_lengthscale  # (D, B, d)
+    # log k(x, z) = [x, -|x|^2/2, 1] . [z, 1, log s - |z|^2/2]: one batched matmul builds
+    # the (D, B, M) log-kernel, the largest tensor of the forward pass. (Moving 1 / l^2 to
+    # z, so that the inputs [x, 1] are shared by all GPs and a first layer's need no
+    # gradient, saves a product at Humanoid-v5 sizes but computes the lengthscales'
+    # gradient as a difference of three large sums: 5x its float32 error, measured.)
+    ones = torch.ones_like(xs[..., :1])
+    return torch.cat([xs, -0.5 * xs.square().sum(-1, keepdim=True), ones], dim=-1)
+
+
+def kernel(x_aug: Tensor, z_aug: Tensor) -> Tensor:
+    """``K_xz = exp(x_aug @ z_aug)``, ``(D, B, M)``, its argument floored at :func:`log_floor`."""
+    return torch.bmm(x_aug, z_aug).clamp_min_(log_floor(x_aug.dtype)).exp_()
 
 
 class SigmaPointLayer(nn.Module):
@@ -177,12 +208,12 @@ class SigmaPointLayer(nn.Module):
         z_sqnorm = z.square().sum(-1)
         scale = self.outputscale.view(-1, 1, 1)
         sq = z_sqnorm.unsqueeze(-1) + z_sqnorm.unsqueeze(-2) - 2.0 * z @ z.transpose(-1, -2)
-        k_zz = scale * torch.exp(-0.5 * sq.clamp_min(0.0))
+        k_zz = scale * torch.exp((-0.5 * sq).clamp(log_floor(sq.dtype), 0.0))
         eye = torch.eye(self.num_inducing, dtype=k_zz.dtype, device=k_zz.device)
         jitter = self.jitter
         for _ in range(4):
-            # The factor is found without autograd: InverseCholeskyFactor differentiates
-            # K -> L^-T in closed form from L^-1 alone.
+            # The factor is found without autograd: WhitenedFactor differentiates through it
+            # in closed form from L^-1 alone.
             chol, info = torch.linalg.cholesky_ex(k_zz.detach() + jitter * eye)
             if not bool(info.any()):
                 break
@@ -197,8 +228,7 @@ class SigmaPointLayer(nn.Module):
                 f"K_zz of a {self.in_dim}->{self.out_dim} DSPP layer is not positive definite "
                 f"even with jitter {jitter / 10:.1e}"
             )
-        l_inv_t = InverseCholeskyFactor.apply(k_zz, chol)  # type: ignore[no-untyped-call]  # torch stubs
-        alpha = l_inv_t @ self.variational_mean.unsqueeze(-1)
+        l_inv_t_alpha = WhitenedFactor.apply(k_zz, chol, self.variational_mean)  # type: ignore[no-untyped-call]  # torch stubs
         if self.covariance_kind == "mean_field":
             var_weights, chol_s = (self.variational_covariance_diag() - 1.0).unsqueeze(-1), None
         else:
@@ -209,7 +239,7 @@ class SigmaPointLayer(nn.Module):
             [z, torch.ones_like(z[..., :1]), log_k_bias.unsqueeze(-1)], dim=-1
         ).transpose(-1, -2)
         prior_var = self.outputscale.view(-1, 1) + jitter
-        return LayerFactors(z_aug, inv_ls, prior_var, l_inv_t, alpha, var_weights, chol_s, jitter)
+        return LayerFactors(z_aug, inv_ls, prior_var, l_inv_t_alpha, var_weights, chol_s, jitter)
 
     def prior_mean(self, x: Tensor) -> Tensor:
         """``mu(x)``: ``(B, d) -> (D, B)``."""
@@ -219,27 +249,28 @@ class SigmaPointLayer(nn.Module):
 
     def marginals(self, factors: LayerFactors, x: Tensor) -> tuple[Tensor, Tensor]:
         """Predictive means and variances of every GP at inputs ``x: (B, d)``: ``(D, B)`` each."""
-        xs = x.unsqueeze(0) * factors.inv_lengthscale  # (D, B, d)
-        # log k(x, z) = [x, -|x|^2/2, 1] . [z, 1, log s - |z|^2/2]: one batched matmul builds
-        # the (D, B, M) log-kernel, the largest tensor of the forward pass.
-        ones = torch.ones_like(xs[..., :1])
-        x_aug = torch.cat([xs, -0.5 * xs.square().sum(-1, keepdim=True), ones], dim=-1)
-        z_aug, prior_var = factors.z_aug, factors.prior_var
-        if factors.var_weights is not None:
+        x_aug = augmented_inputs(factors, x)
+        z_aug, l_inv_t_alpha, c = factors.z_aug, factors.l_inv_t_alpha, factors.var_weights
+        if c is None:  # full covariance: autograd, ||C^T a||^2 - ||a||^2
+            assert factors.chol_s is not None
+            k = kernel(x_aug, z_aug)
+            a_t_mean = torch.bmm(k, l_inv_t_alpha)
+            a_t, mean_update = a_t_mean[..., : self.num_inducing], a_t_mean[..., -1]
+            var_update = (a_t @ factors.chol_s).square().sum(-1) - a_t.square().sum(-1)
+        elif torch.is_grad_enabled():
             mean_update, var_update = KernelMarginals.apply(  # type: ignore[no-untyped-call]  # torch stubs
-                x_aug,
-                z_aug,
-                factors.l_inv_t,
-                factors.alpha,
-                factors.var_weights,
-                self.gradient_products == "bfloat16",
+                x_aug, z_aug, l_inv_t_alpha, c, self.gradient_products == "bfloat16"
             )
-            return self.prior_mean(x) + mean_update, prior_var + var_update
-        assert factors.chol_s is not None
-        k_xz = torch.exp(x_aug @ z_aug)  # (D, B, M)
-        a_t = k_xz @ factors.l_inv_t  # (D, B, M): the rows of A^T = (L^-1 K_zx)^T
-        update = (a_t @ factors.chol_s).square().sum(-1) - a_t.square().sum(-1)
-        return self.prior_mean(x) + (k_xz @ factors.alpha).squeeze(-1), prior_var + update
+        else:  # acting: the same arithmetic without an autograd node's overhead
+            mean_update, var_update, _, _ = kernel_marginals(x_aug, z_aug, l_inv_t_alpha, c)
+        return self.prior_mean(x) + mean_update, factors.prior_var + var_update
+
+    def means(self, factors: LayerFactors, x: Tensor) -> Tensor:
+        """Predictive means alone at inputs ``x: (B, d)``: ``(D, B)``, without the ``(B, M) x
+        (M, M)`` product that the variances need (a mixture's mean needs no output variance)."""
+        k = kernel(augmented_inputs(factors, x), factors.z_aug)
+        alpha = factors.l_inv_t_alpha[..., self.num_inducing :]  # (D, M, 1)
+        return self.prior_mean(x) + torch.bmm(k, alpha).squeeze(-1)
 
     def sigma_inputs(self, mean: Tensor, var: Tensor) -> Tensor:
         """Inputs of this (non-first) layer from the previous layer's marginals.
@@ -257,26 +288,30 @@ class SigmaPointLayer(nn.Module):
 class KernelMarginals(torch.autograd.Function):
     """The mean-field marginal updates of a layer, with a hand-written backward.
 
-    Forward, for ``D`` GPs at ``B`` inputs (``M`` inducing points)::
+    Forward, for ``D`` GPs at ``N`` inputs (``M`` inducing points)::
 
-        k     = exp(x_aug @ z_aug)            (D, B, M)   the kernel K_xz
-        mean  = k @ alpha                     (D, B)      K_xz L^-T m
-        a_t   = k @ l_inv_t                   (D, B, M)   (L^-1 K_zx)^T
-        var   = a_t^2 @ c                     (D, B)      sum_m A_m^2 (S_mm - 1)
+        k            = exp(x_aug @ z_aug)       (D, N, M)       K_xz, floored (log_floor)
+        [a_t | mean] = k @ [l_inv_t | alpha]    (D, N, M + 1)   a_t = (L^-1 K_zx)^T, K_xz alpha
+        var          = a_t^2 @ c                (D, N)          sum_m A_m^2 (S_mm - 1)
 
-    Backward, with ``h = a_t * d_var`` (one pass)::
+    Backward, with ``h = [a_t * d_var | d_mean]`` (in the forward's buffer)::
 
-        P         = k^T h                     (D, M, M)
+        [P | d_alpha] = k^T h                       (D, M, M + 1)
         d_l_inv_t = P * 2 c^T,   d_c = sum_rows(l_inv_t * P)
-        d_k       = h @ (2 c * l_inv_t^T) + d_mean alpha^T
+        d_k       = h @ [2 c * l_inv_t^T ; alpha^T] (D, N, M)
+        d_log_k   = d_k * k,   d_x_aug = d_log_k z_aug^T,   d_z_aug = x_aug^T d_log_k
 
-    ``d_c = sum_b d_var_b a_bm^2`` comes from the ``(M, M)`` product ``P`` already made, not
-    from another pass over ``(D, B, M)`` tensors, and the ``2 c`` scaling is folded into the
-    small matrices: on a CPU these sizes are bound by passes over ``(D, B, M)`` tensors as much
-    as by the products. (Appending ``alpha`` as an extra column of the big products would save
-    the matrix-vector passes, but an ``M + 1``-wide product costs more than both together.)
-    ``tests/test_dspp.py`` checks the result against GPyTorch, ``tests/test_gppo_model.py``
-    against autograd.
+    Three ``(N, M) x (M, M + 1)``-sized products. The mean and ``d_alpha`` ride along as one
+    more column of them and ``d_mean alpha^T`` as one more row, which costs nothing measurable,
+    where a matrix-vector product over the ``(D, N, M)`` kernel costs a whole pass; ``d_c``
+    comes from the ``(M, M)`` product ``P`` already made, and the ``2 c`` scaling is folded
+    into the small matrices. (Writing the variance as one quadratic form ``k^T W k``,
+    ``W = L^-T (S - I) L^-1``, would save a product, since ``k W`` is also the kernel's
+    gradient; but it evaluates a sum of terms of order ``1 / jitter`` that cancel to order one:
+    with long lengthscales and the default jitter its float32 variance was off by 1e-2,
+    against 1e-5 here. ``tests/test_matmul_precision.py`` holds the float32 path to float64
+    there.) ``tests/test_dspp.py`` checks the result against GPyTorch,
+    ``tests/test_gppo_model.py`` against autograd.
     """
 
     @staticmethod
@@ -284,75 +319,106 @@ class KernelMarginals(torch.autograd.Function):
         ctx: Any,
         x_aug: Tensor,
         z_aug: Tensor,
-        l_inv_t: Tensor,
-        alpha: Tensor,
+        l_inv_t_alpha: Tensor,
         c: Tensor,
         bf16_gradients: bool = False,
     ) -> tuple[Tensor, Tensor]:
         bf16 = bf16_gradients and x_aug.dtype == torch.float32
         ctx.arithmetic = "bfloat16" if bf16 else "float32"
-        k = torch.bmm(x_aug, z_aug).exp_()
-        mean = torch.bmm(k, alpha).squeeze(-1)
-        a_t = torch.bmm(k, l_inv_t)
-        var = torch.bmm(a_t.square(), c).squeeze(-1)
-        ctx.save_for_backward(x_aug, z_aug, l_inv_t, alpha, c, k, a_t)
+        mean, var, k, a_t_mean = kernel_marginals(x_aug, z_aug, l_inv_t_alpha, c)
+        ctx.save_for_backward(x_aug, z_aug, l_inv_t_alpha, c, k, a_t_mean)
         return mean, var
 
     @staticmethod
     def backward(
         ctx: Any, d_mean: Tensor, d_var: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, None]:
-        x_aug, z_aug, l_inv_t, alpha, c, k, a_t = ctx.saved_tensors
-        # a_t is not needed again, so h takes its memory: a fresh (D, B, M) buffer costs page
-        # faults worth a whole pass. A second backward through the same graph therefore
-        # raises PyTorch's in-place error (never returns wrong gradients).
-        h = a_t.mul_(d_var.unsqueeze(-1))
-        k_t = k.transpose(-1, -2)
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, None]:
+        x_aug, z_aug, l_inv_t_alpha, c, k, a_t_mean = ctx.saved_tensors
+        m = k.shape[-1]
+        l_inv_t, alpha = l_inv_t_alpha[..., :m], l_inv_t_alpha[..., m:]
+        # a_t and the mean are not needed again, so h takes their memory: a fresh (D, N, M)
+        # buffer costs page faults worth a whole pass. A second backward through the same
+        # graph therefore raises PyTorch's in-place error (never returns wrong gradients).
+        h = a_t_mean
+        h[..., :m].mul_(d_var.unsqueeze(-1))
+        h[..., m].copy_(d_mean)
         two_c = 2.0 * c
+        small = torch.cat([two_c * l_inv_t.transpose(-1, -2), alpha.transpose(-1, -2)], dim=-2)
         with products_in(ctx.arithmetic):
-            p = torch.bmm(k_t, h)  # (D, M, M)
-            d_k = torch.bmm(h, two_c * l_inv_t.transpose(-1, -2))
-        d_l_inv_t = p * two_c.transpose(-1, -2)
+            p_alpha = torch.bmm(k.transpose(-1, -2), h)  # (D, M, M + 1)
+            d_k = torch.bmm(h, small)  # (D, N, M)
+        p, d_alpha = p_alpha[..., :m], p_alpha[..., m:]
+        d_l_inv_t_alpha = torch.cat([p * two_c.transpose(-1, -2), d_alpha], dim=-1)
         d_c = (l_inv_t * p).sum(-2).unsqueeze(-1)
-        d_alpha = torch.bmm(k_t, d_mean.unsqueeze(-1))
-        d_log_k = d_k.baddbmm_(d_mean.unsqueeze(-1), alpha.transpose(-1, -2)).mul_(k)
+        d_log_k = d_k.mul_(k)
         d_x_aug = torch.bmm(d_log_k, z_aug.transpose(-1, -2))
         d_z_aug = torch.bmm(x_aug.transpose(-1, -2), d_log_k)
-        return d_x_aug, d_z_aug, d_l_inv_t, d_alpha, d_c, None
+        return d_x_aug, d_z_aug, d_l_inv_t_alpha, d_c, None
 
 
-class InverseCholeskyFactor(torch.autograd.Function):
-    """``K -> L^-T`` for ``L L^T = K`` (batched ``(D, M, M)``), differentiated in closed form.
+def kernel_marginals(
+    x_aug: Tensor, z_aug: Tensor, l_inv_t_alpha: Tensor, c: Tensor
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:class:`KernelMarginals`' forward: ``(mean, var, k, [a_t | mean])``, ``(D, N)``,
+    ``(D, N)``, ``(D, N, M)`` and ``(D, N, M + 1)``."""
+    k = kernel(x_aug, z_aug)
+    a_t_mean = torch.bmm(k, l_inv_t_alpha)
+    m = k.shape[-1]
+    var = _weighted_square_sums(a_t_mean[..., :m], c.transpose(-1, -2))
+    # A copy, not a view: the backward overwrites a_t_mean's buffer.
+    return a_t_mean[..., m].clone(), var, k, a_t_mean
+
+
+ROW_BLOCK = 512
+
+
+def _weighted_square_sums(a: Tensor, c: Tensor) -> Tensor:
+    """``sum_m a_nm^2 c_m``: ``a (D, N, M)``, ``c (D, 1, M)`` -> ``(D, N)``, in blocks of rows:
+    a whole ``(D, N, M)`` temporary would be written to fresh memory and read back."""
+    out = torch.empty(a.shape[:-1], dtype=a.dtype, device=a.device)
+    for start in range(0, a.shape[1], ROW_BLOCK):
+        rows = a[:, start : start + ROW_BLOCK]
+        torch.linalg.vecdot(rows * c, rows, out=out[:, start : start + ROW_BLOCK])
+    return out
+
+
+class WhitenedFactor(torch.autograd.Function):
+    """``K -> [L^-T | L^-T m]`` for ``L L^T = K`` (batched ``(D, M, M)``; ``m: (D, M)``),
+    differentiated in closed form.
 
     ``chol`` is ``L``, found beforehand without autograd (the jitter retries of
     :meth:`SigmaPointLayer.factorise`); the forward only inverts it. With ``X = L^-1``,
     ``dL = L Phi(X dK X^T)`` (``Phi``: the lower triangle with the diagonal halved) gives
-    ``dX = -Phi(X dK X^T) X``, so for a loss gradient ``G`` with respect to ``X^T``::
+    ``dX = -Phi(X dK X^T) X``, so for the gradient ``[G | g]`` of the output::
 
-        dK = -1/2 X^T (Phi(A) + Phi(A)^T) X,    A = G^T X^T
+        d_m = X g,   A = G^T X^T + m d_m^T,   dK = -1/2 X^T (Phi(A) + Phi(A)^T) X
 
-    (symmetrised, as ``K`` is): three ``M x M`` products, where autograd through
-    ``cholesky`` and ``solve_triangular`` makes several triangular solves and masks.
-    ``tests/test_gppo_model.py`` checks it against that autograd path in float64.
+    (symmetrised, as ``K`` is): three ``M x M`` products, where autograd through ``cholesky``
+    and ``solve_triangular`` makes several triangular solves and masks, and one node for the
+    factor and the whitened mean together. ``tests/test_gppo_model.py`` checks it against that
+    autograd path in float64 and by central differences.
     """
 
     @staticmethod
-    def forward(ctx: Any, k: Tensor, chol: Tensor) -> Tensor:
+    def forward(ctx: Any, k: Tensor, chol: Tensor, m: Tensor) -> Tensor:
         eye = torch.eye(chol.shape[-1], dtype=chol.dtype, device=chol.device)
-        l_inv = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)
-        ctx.save_for_backward(l_inv)
-        l_inv_t: Tensor = l_inv.transpose(-1, -2)
-        return l_inv_t
+        x = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False)  # L^-1
+        ctx.save_for_backward(x, m)
+        x_t = x.transpose(-1, -2)
+        return torch.cat([x_t, x_t @ m.unsqueeze(-1)], dim=-1)
 
     @staticmethod
-    def backward(ctx: Any, d_l_inv_t: Tensor) -> tuple[Tensor, None]:
-        (l_inv,) = ctx.saved_tensors
-        l_inv_t = l_inv.transpose(-1, -2)
-        a = torch.bmm(d_l_inv_t.transpose(-1, -2), l_inv_t)  # A = G^T X^T
+    def backward(ctx: Any, d_out: Tensor) -> tuple[Tensor, None, Tensor]:
+        x, m = ctx.saved_tensors
+        size = x.shape[-1]
+        g_t, g_alpha = d_out[..., :size], d_out[..., size:]
+        d_m = (x @ g_alpha).squeeze(-1)
+        a = torch.bmm(g_t.transpose(-1, -2), x.transpose(-1, -2))
+        a.addcmul_(m.unsqueeze(-1), d_m.unsqueeze(-2))
         lower = a.tril(-1)
         sym = lower + lower.transpose(-1, -2) + torch.diag_embed(a.diagonal(dim1=-2, dim2=-1))
-        d_k = torch.bmm(torch.bmm(l_inv_t, sym), l_inv).mul_(-0.5)
-        return d_k, None
+        d_k = torch.bmm(torch.bmm(x.transpose(-1, -2), sym), x).mul_(-0.5)
+        return d_k, None, d_m
 
 
 class SigmaPointNetwork(nn.Module):
@@ -381,19 +447,56 @@ class SigmaPointNetwork(nn.Module):
         return torch.stack([self.layer(i).kl_divergence() for i in range(len(self.layers))]).sum()
 
     def forward_from(
-        self, factors: list[LayerFactors], mean: Tensor, var: Tensor, start: int
+        self,
+        factors: list[LayerFactors],
+        mean: Tensor,
+        var: Tensor,
+        start: int,
+        stop: int | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Propagate marginals ``(n, d)`` or ``(Q, n, d)`` through layers ``start, ...``.
+        """Propagate marginals ``(n, d)`` or ``(Q, n, d)`` through layers ``start, ...`` (up to
+        ``stop``, exclusive; default: all).
 
         Returns:
             ``(Q, n, D_out)`` component means and variances (no likelihood noise).
         """
-        for i in range(start, len(self.layers)):
+        for i in range(start, len(self.layers) if stop is None else stop):
             layer = self.layer(i)
             x = layer.sigma_inputs(mean, var)  # (Q, n, d)
             q, n = x.shape[0], x.shape[1]
             m, v = layer.marginals(factors[i], x.reshape(q * n, -1))
             mean, var = m.t().reshape(q, n, -1), v.t().reshape(q, n, -1)
+        return mean, var
+
+    def means_from(
+        self, factors: list[LayerFactors], mean: Tensor, var: Tensor, start: int
+    ) -> Tensor:
+        """As :meth:`forward_from`, but only the last layer's component means ``(Q, n, D_out)``:
+        the last layer skips its variances (``start`` must be a non-first layer)."""
+        last = len(self.layers) - 1
+        if start < last:
+            mean, var = self.forward_from(factors, mean, var, start, stop=last)
+        layer = self.layer(last)
+        x = layer.sigma_inputs(mean, var)
+        q, n = x.shape[0], x.shape[1]
+        return layer.means(factors[last], x.reshape(q * n, -1)).t().reshape(q, n, -1)
+
+    def along_components(
+        self, factors: list[LayerFactors], mean: Tensor, var: Tensor, start: int, idx: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Propagate marginals ``(n, d)`` through layers ``start, ...`` along one mixture
+        component per input, ``idx: (n,)``: input ``i`` is fed, at every layer, the sigma
+        point ``xi_{idx_i}``, as component ``idx_i`` of :meth:`forward_from` is.
+
+        Returns:
+            ``(n, D_out)`` means and variances: row ``i`` equals component ``idx_i`` of
+            :meth:`forward_from`'s output (up to rounding), for ``1 / Q`` of its work.
+        """
+        for i in range(start, len(self.layers)):
+            layer = self.layer(i)
+            x = mean + var.sqrt() * layer.sigma_points[idx]  # (n, d)
+            m, v = layer.marginals(factors[i], x)
+            mean, var = m.t(), v.t()
         return mean, var
 
     def first_layer(self, factors: list[LayerFactors], x: Tensor) -> tuple[Tensor, Tensor]:

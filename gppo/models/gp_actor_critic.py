@@ -105,27 +105,41 @@ class Mixture:
         """One draw per input ``(n, k)``: a component (one per input, or one ``shared`` by all
         ``n``), then a Gaussian sample from it, with the likelihood noise (the mixture that
         :meth:`log_prob` scores) or, ``latent_only``, without it (the authors' sampler)."""
-        q, n, _ = self.mean.shape
-        if component == "shared":
-            idx = torch.multinomial(self.log_weights.exp(), 1, generator=generator)
-            idx = idx.expand(n)
-        else:
-            probs = self.log_weights.exp().expand(n, q)
-            idx = torch.multinomial(probs, 1, generator=generator).squeeze(-1)  # (n,)
+        n = self.mean.shape[1]
+        idx = draw_components(self.log_weights, n, component, generator)
         rows = torch.arange(n, device=self.mean.device)
         mean, var = self.mean[idx, rows], self.var[idx, rows]
         if latent_only:
             if self.noise is None:
                 raise ValueError("a latent-only sample needs the mixture's likelihood noise")
             var = var - self.noise
-        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-        return mean + var.sqrt() * noise
+        return gaussian_draw(mean, var, generator)
 
     def cdf(self, y: Tensor) -> Tensor:
         """Mixture CDF of scalar outputs ``y: (n,)`` (``k = 1``): ``(n,)``."""
         z = (y.unsqueeze(0) - self.mean[..., 0]) / self.var[..., 0].sqrt()
         cdf: Tensor = (self.log_weights.exp().unsqueeze(-1) * torch.special.ndtr(z)).sum(0)
         return cdf
+
+
+def draw_components(
+    log_weights: Tensor, n: int, component: ComponentDraw, generator: torch.Generator | None
+) -> Tensor:
+    """``(n,)`` mixture components for ``n`` inputs, from ``log_weights: (Q,)``: one draw per
+    input, or one ``shared`` by all. The only randomness of a sample before its Gaussian draw,
+    so that a sample drawn component-first (:meth:`GPActorCritic.sample_policy`) uses the
+    generator exactly as :meth:`Mixture.sample` does."""
+    if component == "shared":
+        idx = torch.multinomial(log_weights.exp(), 1, generator=generator)
+        return idx.expand(n)
+    probs = log_weights.exp().expand(n, log_weights.shape[0])
+    return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+
+
+def gaussian_draw(mean: Tensor, var: Tensor, generator: torch.Generator | None) -> Tensor:
+    """``mean + sqrt(var) * eps`` with ``eps ~ N(0, I)`` of ``mean``'s shape."""
+    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    return mean + var.sqrt() * eps
 
 
 @dataclass(frozen=True)
@@ -351,6 +365,42 @@ class GPActorCritic(nn.Module):
         noise = self.value_noise
         return Mixture(log_w, mean, var + noise, noise)
 
+    def policy_mean(self, f: Factors, obs: Tensor) -> Tensor:
+        """The action mixture's mean ``(n, A)``: :meth:`policy`'s ``moments()[0]`` without the
+        output layer's variances, which it does not need."""
+        if self.architecture == "separate":
+            mean, var = self.policy_net.first_layer(f.policy, obs)
+            means = self.policy_net.means_from(f.policy, mean, var, 1)
+            log_w = log_mixture_weights(self.raw_policy_weights)
+        else:
+            h_mean, h_var = self._trunk(f, obs)
+            means = self.policy_head.means_from(f.policy, h_mean, h_var, 0)
+            log_w = log_mixture_weights(self.raw_weights)
+        return (log_w.exp().view(-1, 1, 1) * means).sum(0)
+
+    def sample_policy(
+        self, f: Factors, obs: Tensor, sampling: Sampling, generator: torch.Generator | None
+    ) -> Tensor:
+        """One action per input ``(n, A)``, drawn as ``sampling.draw(self.policy(f, obs))``
+        draws it, from the same generator draws, but component first: each input is carried
+        through the layers after the first along its drawn component only, ``1 / Q`` of the
+        work of the whole mixture (acting needs no log-density)."""
+        n = obs.shape[0]
+        if self.architecture == "separate":
+            log_w = log_mixture_weights(self.raw_policy_weights)
+            idx = draw_components(log_w, n, sampling.component, generator)
+            mean, var = self.policy_net.first_layer(f.policy, obs)
+            mean, var = self.policy_net.along_components(f.policy, mean, var, 1, idx)
+        else:
+            log_w = log_mixture_weights(self.raw_weights)
+            idx = draw_components(log_w, n, sampling.component, generator)
+            mean, var = self.trunk.first_layer(f.trunk, obs)
+            mean, var = self.trunk.along_components(f.trunk, mean, var, 1, idx)
+            mean, var = self.policy_head.along_components(f.policy, mean, var, 0, idx)
+        if not sampling.latent_only:
+            var = var + self.policy_noise
+        return gaussian_draw(mean, var, generator)
+
     def both(self, f: Factors, obs: Tensor) -> tuple[Mixture, Mixture]:
         """Policy and value together, evaluating a shared trunk once."""
         if self.architecture == "separate":
@@ -397,8 +447,7 @@ class GPPolicy(nn.Module):
     def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
         """Canonical actions ``(n, A)``: the mixture mean, a sample as the model samples in
         training, or a sample by the authors' sampler (:data:`AUTHORS_SAMPLING`)."""
-        mixture = self.model.policy(self.factors(), obs)
         if mode == "mean":
-            return mixture.moments()[0]
+            return self.model.policy_mean(self.factors(), obs)
         sampling = AUTHORS_SAMPLING if mode == "authors" else self.model.sampling
-        return sampling.draw(mixture, generator)
+        return self.model.sample_policy(self.factors(), obs, sampling, generator)
