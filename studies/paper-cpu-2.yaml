@@ -22,12 +22,14 @@
 #     bootstrap) as well as rliable's IQM of the final evaluations.
 #
 # Budgets in env steps, not the paper's 10,000 (Walker2d-v5) and 15,000 (Humanoid-v5) episodes
-# (millions of env steps each). The values below are not yet measured: they scale the first
-# edition's (600k and 50k steps, 12 runs, 95 min on 2 workers of a 2-core AMD EPYC, Zen 3) to
-# 40 runs in about 150 minutes. Before running, `plan --estimate` on the machine that runs it
-# sets them: the largest that fit about 150 minutes on 2 workers. At 50k steps Humanoid-v5 is
-# the first moments of learning (episodes of 50-120 steps in the first edition); what its
-# curve shows at that budget is all this machine can say of it.
+# (millions of env steps each). `plan --estimate` on the 2-core machine that ran it (an AMD EPYC,
+# family 26: Zen 5), before the run: 2.92-4.62 CPU-hours, 1.46-2.33 h on 2 workers (the range is
+# the evaluations': from the calibration's short episodes to every episode lasting 1,000 steps);
+# GPPO calibrated at 361-477 training env-steps/s on Walker2d-v5 and 97-109 on Humanoid-v5, two
+# copies side by side. The top of that range is about 150 minutes, so these budgets are the
+# largest that fit it; reports/benchmarks.md sets the measured cost beside the estimate. At 50k
+# steps Humanoid-v5 is the first moments of learning (episodes of 50-120 steps in the first
+# edition); what its curve shows at that budget is all this machine can say of it.
 
 name: paper-cpu-2
 
