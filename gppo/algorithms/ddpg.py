@@ -12,7 +12,6 @@ Exploration noise and random actions live in the canonical action box ``[-1, 1]`
 from __future__ import annotations
 
 import copy
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,7 +23,8 @@ from gppo.agent import ActionScaler, Agent
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
 from gppo.algorithms.ddpg_config import DDPGConfig
-from gppo.algorithms.progress import Progress, ProgressCallback
+from gppo.algorithms.progress import ProgressCallback
+from gppo.algorithms.reporting import report_and_checkpoint
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.training_state import Checkpointing, EnvRun, RunParts, start_checkpointer
 from gppo.envs.episodes import EpisodeTracker
@@ -166,7 +166,6 @@ def train(
     parts = RunParts(modules, optimizers, generator, rng, {"buffer": buffer, "schedule": schedule})
     try:
         checkpointer = start_checkpointer(("ddpg", config, env, seed), parts, run, checkpointing)
-        started, started_steps = time.perf_counter(), run.env_steps
         while not budget.done(run.env_steps, run.tracker.count):
             obs = run.obs
             normalizer.update(obs)
@@ -201,43 +200,16 @@ def train(
             finished = budget.done(run.env_steps, run.tracker.count)
             if run.env_steps >= schedule.next_report or finished:
                 schedule.next_report = run.env_steps + config.report_every
-                ep_returns, ep_lengths, ep_steps = run.tracker.drain()
-                run.returns.extend(ep_returns)
-                run.lengths.extend(ep_lengths)
-                elapsed = max(time.perf_counter() - started, 1e-9)
-                metrics = {
-                    "sps": (run.env_steps - started_steps) / elapsed,
-                    "buffer_size": float(len(buffer)),
-                }
+                metrics = {"sps": run.sps, "buffer_size": float(len(buffer))}
                 if losses:
                     metrics["loss/q"] = float(torch.stack([q for q, _ in losses]).mean())
                     metrics["loss/policy"] = float(torch.stack([p for _, p in losses]).mean())
                     losses.clear()
-                if callback is not None:
-                    callback(
-                        Progress(
-                            run.env_steps,
-                            run.tracker.count,
-                            ep_returns,
-                            ep_lengths,
-                            ep_steps,
-                            metrics,
-                            agent,
-                        )
-                    )
-                if not finished:  # between reports nothing is pending but the counters
-                    checkpointer.maybe_save(run.env_steps)
+                report_and_checkpoint(run, metrics, callback, agent, checkpointer, finished)
     finally:
         envs.close()
-    return TrainResult(
-        agent=agent,
-        modules=modules,
-        optimizers=optimizers,
-        env_steps=run.env_steps,
-        episodes=run.tracker.count,
-        episode_returns=run.returns,
-        episode_lengths=run.lengths,
-        numerics={"update_matmuls": arithmetic},
+    return TrainResult.of_run(
+        run, agent, modules, optimizers, numerics={"update_matmuls": arithmetic}
     )
 
 

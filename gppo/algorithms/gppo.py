@@ -32,19 +32,20 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Rollout, epoch_minibatches, flatten_rollout
-from gppo.algorithms.early_stopping import KLStop, approx_kl
+from gppo.algorithms.buffers import Rollout, flatten_rollout
+from gppo.algorithms.early_stopping import KLStop, MinibatchStep, approx_kl, kl_stopped_epochs
 from gppo.algorithms.failing_stop import failing_stop
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
 from gppo.algorithms.progress import ProgressCallback
+from gppo.algorithms.reporting import report_and_checkpoint
 from gppo.algorithms.result import TrainResult
-from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.algorithms.rollout import EnvLoop
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
 from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
 from gppo.errors import NumericalError
-from gppo.models.flat import clip_grad_norm, flatten_tensors
+from gppo.models.flat import flatten_tensors
 from gppo.models.gp_actor_critic import (
     Factors,
     GPActorCritic,
@@ -230,53 +231,46 @@ def update(
     :class:`NumericalError` on a NaN loss or parameter.
     """
     n = len(data["targets"])
-    policy_params = optimizers["policy"].param_groups[0]["params"]
-    value_params = optimizers["value"].param_groups[0]["params"]
-    stop = KLStop(config.kl_stop, config.target_kl)
-    sums: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    steps, policy_steps, epochs_begun = 0, 0, 0
-    for epoch in range(config.epochs):
-        for idx in epoch_minibatches(n, config.minibatch_size, rng):
-            batch = {
-                k: data[k][idx] for k in ("obs", "actions", "log_probs", "advantages", "targets")
-            }
-            stepping_policy = stop.policy_active
-            if stepping_policy:
-                out = gppo_loss(config, model, batch, n, stop.minibatch_limit)
-                if out is None:  # SB3's rule: the whole update ends here
-                    stop.stop_update()
-                    break
-            else:
-                out = gppo_value_loss(config, model, batch, n)
-            loss, terms = out
-            if not torch.isfinite(loss):
-                raise NumericalError(
-                    f"GPPO loss is {loss.item()} at env step {env_steps} (epoch {epoch}, "
-                    f"minibatch {steps}); terms: "
-                    + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
-                )
-            for optimizer in optimizers.values():  # in place: the grads are views (flat.py)
-                optimizer.zero_grad(set_to_none=False)
-            loss.backward()  # type: ignore[no-untyped-call]  # torch stubs
-            stepped = policy_params + value_params if stepping_policy else value_params
-            if config.max_grad_norm is not None:
-                clip_grad_norm(stepped, config.max_grad_norm)
-            if stepping_policy:
-                optimizers["policy"].step()
-            optimizers["value"].step()
-            if not all(bool(torch.isfinite(p).all()) for p in stepped):
-                check_finite(model)  # names the parameter
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v.item()
-                counts[k] = counts.get(k, 0) + 1
-            steps, epochs_begun = steps + 1, epoch + 1
-            policy_steps += int(stepping_policy)
-        if stop.ended:
-            break
-        stop.end_epoch(lambda: rollout_approx_kl(model, data))
-    metrics = {k: v / counts[k] for k, v in sums.items()}
-    return metrics | stop.metrics(epochs_begun, steps, policy_steps)
+
+    def grads(step: MinibatchStep) -> dict[str, Tensor] | None:
+        batch = {
+            k: data[k][step.indices]
+            for k in ("obs", "actions", "log_probs", "advantages", "targets")
+        }
+        if step.policy_active:
+            out = gppo_loss(config, model, batch, n, step.kl_limit)
+            if out is None:
+                return None
+        else:
+            out = gppo_value_loss(config, model, batch, n)
+        loss, terms = out
+        if not torch.isfinite(loss):
+            raise NumericalError(
+                f"GPPO loss is {loss.item()} at env step {env_steps} (epoch {step.epoch}, "
+                f"minibatch {step.number}); terms: "
+                + ", ".join(f"{k}={v.item():.4g}" for k, v in terms.items())
+            )
+        for optimizer in optimizers.values():  # in place: the grads are views (flat.py)
+            optimizer.zero_grad(set_to_none=False)
+        loss.backward()  # type: ignore[no-untyped-call]  # torch stubs
+        return terms
+
+    def check(stepped: list[Tensor]) -> None:
+        if not all(bool(torch.isfinite(p).all()) for p in stepped):
+            check_finite(model)  # names the parameter
+
+    return kl_stopped_epochs(
+        KLStop(config.kl_stop, config.target_kl),
+        config.epochs,
+        n,
+        config.minibatch_size,
+        rng,
+        grads,
+        optimizers,
+        config.max_grad_norm,
+        lambda: rollout_approx_kl(model, data),
+        check,
+    )
 
 
 def train(
@@ -315,9 +309,7 @@ def train(
     generator = torch.Generator(device).manual_seed(seed)
     rng = np.random.default_rng(seed)
     rollout = Rollout(config.rollout_steps, loop.num_envs, loop.obs_dim, loop.act_dim)
-    frozen: list[Factors] = []  # the factorisations one rollout acts with
     acting = make_policy(modules)  # the agent's policy, whose own cache serves evaluations
-
     sampling = sampling_of(config)
 
     def value_of(mixture: Mixture) -> Tensor:
@@ -327,49 +319,14 @@ def train(
             v = mixture.moments()[0]
         return value_scale.to_returns(v.squeeze(-1))
 
+    # A rollout acts with the factorisations made before it (``factors``, below).
     def value_fn(obs: Tensor) -> Tensor:
-        return value_of(model.value(frozen[0], obs))
+        return value_of(model.value(factors, obs))
 
     def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        policy, value = model.both(frozen[0], obs)
+        policy, value = model.both(factors, obs)
         actions = sampling.draw(policy, generator)
         return actions, policy.log_prob(actions), value_of(value)
-
-    def iteration(steps: int) -> dict[str, float]:
-        try:
-            return _iteration(steps)
-        except NumericalError as err:
-            raise NumericalError(f"GPPO diverged at env step {loop.env_steps}: {err}") from err
-
-    def _iteration(steps: int) -> dict[str, float]:
-        t0 = time.perf_counter()
-        check_finite(model)
-        with torch.no_grad():
-            frozen[:] = [model.factorise()]
-        loop.collect(rollout, steps, policy_step, value_fn, config.truncation)
-        if not np.isfinite(rollout.actions[:steps]).all():
-            raise NumericalError(
-                f"GPPO produced non-finite actions before env step {loop.env_steps}"
-            )
-        t1 = time.perf_counter()
-        data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
-        # Calibration first, in the units the rollout's (pre-update) critic predicted in.
-        metrics = uncertainty_metrics(
-            model,
-            frozen[0],
-            data["obs"],
-            value_scale.to_normalised(data["returns"]),
-            value_scale.std,
-        )
-        value_scale.update(data["returns"].cpu().numpy())
-        data["targets"] = value_scale.to_normalised(data["returns"])
-        if config.normalize_advantages:
-            data["advantages"] = normalise_advantages(data["advantages"])
-        metrics |= update(config, model, optimizers, data, rng, loop.env_steps)
-        acting.invalidate()  # the agent handed to callbacks must act with the new parameters
-        metrics["time/rollout_s"] = t1 - t0
-        metrics["time/update_s"] = time.perf_counter() - t1
-        return metrics
 
     agent = Agent(acting, loop.normalizer, loop.scaler, device)
     parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
@@ -379,19 +336,52 @@ def train(
         failing = failing_stop(
             config.stop_failing_every, config.stop_failing_window, config.stop_failing_below
         )
-        run_iterations(
-            loop, budget, config.rollout_steps, iteration, callback, agent, checkpointer, failing
-        )
+        while not budget.done(loop.env_steps, loop.tracker.count):
+            episodes_before = len(loop.returns)
+            steps = loop.rollout_length(budget, config.rollout_steps)
+            t0 = time.perf_counter()
+            try:
+                check_finite(model)
+                with torch.no_grad():
+                    factors = model.factorise()
+                loop.collect(rollout, steps, policy_step, value_fn, config.truncation)
+                if not np.isfinite(rollout.actions[:steps]).all():
+                    raise NumericalError(
+                        f"GPPO produced non-finite actions before env step {loop.env_steps}"
+                    )
+                t1 = time.perf_counter()
+                data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
+                # Calibration first, in the units the rollout's (pre-update) critic predicted in.
+                metrics = uncertainty_metrics(
+                    model,
+                    factors,
+                    data["obs"],
+                    value_scale.to_normalised(data["returns"]),
+                    value_scale.std,
+                )
+                value_scale.update(data["returns"].cpu().numpy())
+                data["targets"] = value_scale.to_normalised(data["returns"])
+                if config.normalize_advantages:
+                    data["advantages"] = normalise_advantages(data["advantages"])
+                metrics |= update(config, model, optimizers, data, rng, loop.env_steps)
+            except NumericalError as err:
+                raise NumericalError(f"GPPO diverged at env step {loop.env_steps}: {err}") from err
+            acting.invalidate()  # the agent handed to callbacks must act with the new parameters
+            metrics["time/rollout_s"] = t1 - t0
+            metrics["time/update_s"] = time.perf_counter() - t1
+            metrics["sps"] = loop.sps
+            finished = budget.done(loop.env_steps, loop.tracker.count)
+            if report_and_checkpoint(
+                loop, metrics, callback, agent, checkpointer, finished, failing, episodes_before
+            ):
+                break
     finally:
         loop.envs.close()
-    return TrainResult(
-        agent=agent,
-        modules=modules,
-        optimizers=optimizers,
-        env_steps=loop.env_steps,
-        episodes=loop.tracker.count,
-        episode_returns=loop.returns,
-        episode_lengths=loop.lengths,
+    return TrainResult.of_run(
+        loop,
+        agent,
+        modules,
+        optimizers,
         extra_state={"value_scale": value_scale.stats.state_dict()},
         numerics={"gradient_products": model.gradient_products},
     )

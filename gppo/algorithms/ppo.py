@@ -19,8 +19,8 @@ from torch import Tensor, nn
 
 from gppo.agent import Agent
 from gppo.algorithms.budget import Budget
-from gppo.algorithms.buffers import Minibatch, Rollout, epoch_minibatches, flatten_rollout
-from gppo.algorithms.early_stopping import KLStop, approx_kl
+from gppo.algorithms.buffers import Minibatch, Rollout, flatten_rollout
+from gppo.algorithms.early_stopping import KLStop, MinibatchStep, approx_kl, kl_stopped_epochs
 from gppo.algorithms.failing_stop import failing_stop
 from gppo.algorithms.losses import (
     explained_variance,
@@ -31,13 +31,14 @@ from gppo.algorithms.losses import (
 )
 from gppo.algorithms.ppo_config import PPOConfig
 from gppo.algorithms.progress import ProgressCallback
+from gppo.algorithms.reporting import report_and_checkpoint
 from gppo.algorithms.result import TrainResult
-from gppo.algorithms.rollout import EnvLoop, run_iterations
+from gppo.algorithms.rollout import EnvLoop
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
 from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
 from gppo.models.backprop import mlp_forward
-from gppo.models.flat import clip_grad_norm, flatten_parameters
+from gppo.models.flat import flatten_parameters
 from gppo.models.mlp import GaussianPolicy, ValueNet, gaussian_entropy
 
 
@@ -79,66 +80,54 @@ def update(
     per_minibatch = config.normalize_advantages and config.advantage_scope == "minibatch"
     if config.normalize_advantages and not per_minibatch:
         advantages = normalise_advantages(advantages)
-    policy_params = optimizers["policy"].param_groups[0]["params"]
-    value_params = optimizers["value"].param_groups[0]["params"]
-    stop = KLStop(config.kl_stop, config.target_kl)
-    sums = {"loss/policy": 0.0, "loss/value": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
-    policy_steps, value_steps, epochs_begun = 0, 0, 0
+
+    def grads(step: MinibatchStep) -> dict[str, Tensor] | None:
+        # Losses and exact gradients by hand (losses.py): autograd's per-op cost dominates.
+        idx = step.indices
+        mb = Minibatch(
+            data["obs"][idx],
+            data["actions"][idx],
+            data["log_probs"][idx],
+            normalise_advantages(advantages[idx]) if per_minibatch else advantages[idx],
+            targets[idx],
+        )
+        terms: dict[str, Tensor] = {}
+        if step.policy_active:
+            policy_terms = policy_terms_and_grads(
+                policy, mb, config.clip_eps, config.ent_coef, step.kl_limit
+            )
+            if policy_terms is None:
+                return None
+            terms["loss/policy"] = policy_terms.policy_loss
+            terms["approx_kl"] = policy_terms.approx_kl
+            terms["clip_fraction"] = policy_terms.clip_fraction
+        terms["loss/value"] = value_loss_and_grads(value, mb.obs, mb.returns, config.vf_coef)
+        return terms
 
     def rollout_kl() -> float:
         log_probs = gaussian_policy_log_probs(policy, data["obs"], data["actions"])
         return float(approx_kl(log_probs, data["log_probs"]))
 
-    for epoch in range(config.epochs):
-        for idx in epoch_minibatches(len(targets), config.minibatch_size, rng):
-            mb = Minibatch(
-                data["obs"][idx],
-                data["actions"][idx],
-                data["log_probs"][idx],
-                normalise_advantages(advantages[idx]) if per_minibatch else advantages[idx],
-                targets[idx],
-            )
-            # Losses and exact gradients by hand (losses.py): autograd's per-op cost dominates.
-            stepping_policy = stop.policy_active
-            if stepping_policy:
-                terms = policy_terms_and_grads(
-                    policy, mb, config.clip_eps, config.ent_coef, stop.minibatch_limit
-                )
-                if terms is None:  # SB3's rule: the whole update ends here
-                    stop.stop_update()
-                    break
-                sums["loss/policy"] += terms.policy_loss.item()
-                sums["approx_kl"] += terms.approx_kl.item()
-                sums["clip_fraction"] += terms.clip_fraction.item()
-                policy_steps += 1
-            sums["loss/value"] += value_loss_and_grads(
-                value, mb.obs, mb.returns, config.vf_coef
-            ).item()
-            value_steps, epochs_begun = value_steps + 1, epoch + 1
-            if config.max_grad_norm is not None:
-                # Jointly while both train (as one optimiser over both networks would clip).
-                clip_grad_norm(
-                    policy_params + value_params if stepping_policy else value_params,
-                    config.max_grad_norm,
-                )
-            if stepping_policy:
-                optimizers["policy"].step()
-            optimizers["value"].step()
-        if stop.ended:
-            break
-        stop.end_epoch(rollout_kl)
-    metrics = {
-        "loss/policy": sums["loss/policy"] / max(policy_steps, 1),
-        "approx_kl": sums["approx_kl"] / max(policy_steps, 1),
-        "clip_fraction": sums["clip_fraction"] / max(policy_steps, 1),
-        "loss/value": sums["loss/value"] / max(value_steps, 1),
-    }
+    walked = kl_stopped_epochs(
+        KLStop(config.kl_stop, config.target_kl),
+        config.epochs,
+        len(targets),
+        config.minibatch_size,
+        rng,
+        grads,
+        optimizers,
+        config.max_grad_norm,
+        rollout_kl,
+    )
+    # A term no minibatch produced (an update that stopped at once) reads 0.
+    metrics = dict.fromkeys(("loss/policy", "approx_kl", "clip_fraction", "loss/value"), 0.0)
+    metrics |= {k: v for k, v in walked.items() if k in metrics}
     with torch.no_grad():
         predicted = value_scale.to_returns(value(data["obs"]))
         metrics["explained_variance"] = explained_variance(predicted, data["returns"])
         metrics["entropy"] = float(gaussian_entropy(policy.log_std))
         metrics["policy_std"] = float(policy.log_std.exp().mean())
-    return metrics | stop.metrics(epochs_begun, value_steps, policy_steps)
+    return metrics | {k: v for k, v in walked.items() if k not in metrics}
 
 
 def sample_gaussian(
@@ -195,35 +184,15 @@ def train(
     rng = np.random.default_rng(seed)
     rollout = Rollout(config.rollout_steps, loop.num_envs, loop.obs_dim, loop.act_dim)
     log_prob_const = 0.5 * math.log(2.0 * math.pi) * loop.act_dim
-    frozen: dict[str, Tensor] = {}  # what one rollout's actions need of the frozen parameters
-
-    def freeze() -> None:
-        """Called before each rollout: parameters do not change while it runs."""
-        with torch.no_grad():
-            frozen["std"] = policy.log_std.exp()
-            frozen["log_prob_shift"] = policy.log_std.sum() + log_prob_const
 
     def value_fn(obs: Tensor) -> Tensor:
         return value_scale.to_returns(mlp_forward(value.net, obs)[0].squeeze(-1))
 
     def policy_step(obs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        # The hot path of a rollout: no autograd.
+        # The hot path of a rollout: no autograd; std and shift are the rollout's (below).
         mean = mlp_forward(policy.mean_net, obs)[0]
-        actions, log_probs = sample_gaussian(
-            mean, frozen["std"], frozen["log_prob_shift"], generator
-        )
+        actions, log_probs = sample_gaussian(mean, std, log_prob_shift, generator)
         return actions, log_probs, value_fn(obs)
-
-    def iteration(steps: int) -> dict[str, float]:
-        t0 = time.perf_counter()
-        freeze()
-        loop.collect(rollout, steps, policy_step, value_fn)
-        t1 = time.perf_counter()
-        data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
-        metrics = update(config, policy, value, optimizers, data, value_scale, rng)
-        metrics["time/rollout_s"] = t1 - t0
-        metrics["time/update_s"] = time.perf_counter() - t1
-        return metrics
 
     agent = Agent(policy, loop.normalizer, loop.scaler, device)
     parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
@@ -232,18 +201,31 @@ def train(
         failing = failing_stop(
             config.stop_failing_every, config.stop_failing_window, config.stop_failing_below
         )
-        run_iterations(
-            loop, budget, config.rollout_steps, iteration, callback, agent, checkpointer, failing
-        )
+        while not budget.done(loop.env_steps, loop.tracker.count):
+            episodes_before = len(loop.returns)
+            steps = loop.rollout_length(budget, config.rollout_steps)
+            t0 = time.perf_counter()
+            with torch.no_grad():  # the parameters do not change while a rollout runs
+                std = policy.log_std.exp()
+                log_prob_shift = policy.log_std.sum() + log_prob_const
+            loop.collect(rollout, steps, policy_step, value_fn)
+            t1 = time.perf_counter()
+            data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
+            metrics = update(config, policy, value, optimizers, data, value_scale, rng)
+            metrics["time/rollout_s"] = t1 - t0
+            metrics["time/update_s"] = time.perf_counter() - t1
+            metrics["sps"] = loop.sps
+            finished = budget.done(loop.env_steps, loop.tracker.count)
+            if report_and_checkpoint(
+                loop, metrics, callback, agent, checkpointer, finished, failing, episodes_before
+            ):
+                break
     finally:
         loop.envs.close()
-    return TrainResult(
-        agent=agent,
-        modules=modules,
-        optimizers=optimizers,
-        env_steps=loop.env_steps,
-        episodes=loop.tracker.count,
-        episode_returns=loop.returns,
-        episode_lengths=loop.lengths,
+    return TrainResult.of_run(
+        loop,
+        agent,
+        modules,
+        optimizers,
         extra_state={"value_scale": value_scale.stats.state_dict()},
     )

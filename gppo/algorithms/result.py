@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
 from gppo.agent import Agent
+
+if TYPE_CHECKING:
+    from gppo.algorithms.training_state import EnvRun
 
 
 @dataclass
@@ -36,3 +39,26 @@ class TrainResult:
     episode_lengths: list[int] = field(default_factory=list)
     extra_state: dict[str, Any] = field(default_factory=dict)
     numerics: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def of_run(
+        cls,
+        run: EnvRun,
+        agent: Agent,
+        modules: dict[str, nn.Module],
+        optimizers: dict[str, torch.optim.Optimizer],
+        extra_state: dict[str, Any] | None = None,
+        numerics: dict[str, str] | None = None,
+    ) -> TrainResult:
+        """The result of a run that ended: its totals and episodes are read off ``run``."""
+        return cls(
+            agent=agent,
+            modules=modules,
+            optimizers=optimizers,
+            env_steps=run.env_steps,
+            episodes=run.tracker.count,
+            episode_returns=run.returns,
+            episode_lengths=run.lengths,
+            extra_state=extra_state or {},
+            numerics=numerics or {},
+        )

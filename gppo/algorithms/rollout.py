@@ -1,9 +1,14 @@
-"""The on-policy env loop shared by PPO and GPPO: act, step, record, bootstrap truncations."""
+"""The on-policy env loop shared by PPO and GPPO: act, step, record, bootstrap truncations.
+
+PPO and GPPO each own their training loop (rollout, GAE, epochs, report); what they share of it
+is here (:class:`EnvLoop`: the env side and the collection of a rollout), in
+``gppo.algorithms.early_stopping`` (the update's epoch walk) and in ``gppo.algorithms.reporting``
+(what happens after an update).
+"""
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -12,12 +17,10 @@ import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
-from gppo.agent import ActionScaler, Agent
+from gppo.agent import ActionScaler
 from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout
-from gppo.algorithms.failing_stop import FailingRunStop
-from gppo.algorithms.progress import Progress, ProgressCallback
-from gppo.algorithms.training_state import Checkpointer, EnvRun
+from gppo.algorithms.training_state import EnvRun
 from gppo.choices import ActionHandling, Truncation
 from gppo.envs.episodes import EpisodeTracker
 from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
@@ -52,13 +55,6 @@ class EnvLoop(EnvRun):
         self.device = device
         self.num_envs = envs.num_envs
         self.obs_dim, self.act_dim = space_dims(envs)
-        self.started = time.perf_counter()
-        self.started_steps = 0
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        super().load_state_dict(state)
-        # Throughput counts this process's steps only.
-        self.started, self.started_steps = time.perf_counter(), self.env_steps
 
     @classmethod
     def open(
@@ -75,6 +71,14 @@ class EnvLoop(EnvRun):
         normalizer = ObservationNormalizer(space_dims(envs)[0], enabled=normalize_obs)
         scaler = ActionScaler(space.low, space.high, action_handling)  # type: ignore[attr-defined]  # a Box
         return cls(envs, normalizer, scaler, seed, device)
+
+    def rollout_length(self, budget: Budget, rollout_steps: int) -> int:
+        """Rows per env of the next rollout: ``rollout_steps``, the last one shortened so that a
+        step budget is met exactly (an episode budget is checked between rollouts)."""
+        left = budget.steps_left(self.env_steps)
+        if left is None:
+            return rollout_steps
+        return min(rollout_steps, math.ceil(left / self.num_envs))
 
     def _normalised(self, raw: np.ndarray) -> Tensor:
         return torch.from_numpy(self.normalizer(raw)).to(self.device)
@@ -129,61 +133,3 @@ class EnvLoop(EnvRun):
         last = steps - 1
         rollout.next_values[last] = np.where(rollout.done[last], rollout.next_values[last], tail)
         return steps * self.num_envs
-
-    @property
-    def sps(self) -> float:
-        """Env steps per second since the loop started or resumed (wall clock)."""
-        steps = self.env_steps - self.started_steps
-        return steps / max(time.perf_counter() - self.started, 1e-9)
-
-
-#: One iteration of an on-policy algorithm: collect ``steps`` rows per env, update, and return
-#: the update's metrics.
-Iteration = Callable[[int], dict[str, float]]
-
-
-def run_iterations(
-    loop: EnvLoop,
-    budget: Budget,
-    rollout_steps: int,
-    iteration: Iteration,
-    callback: ProgressCallback | None,
-    agent: Agent,
-    checkpointer: Checkpointer | None = None,
-    failing: FailingRunStop | None = None,
-) -> None:
-    """Drive rollout-and-update iterations until ``budget`` is spent (PPO and GPPO), or until
-    ``failing`` ends a run that is not learning.
-
-    The last rollout is shortened so that a step budget is met exactly; an episode budget is
-    checked after each iteration. After every iteration ``callback`` gets a :class:`Progress`,
-    then ``checkpointer`` saves the training state if one is due. Finished episodes accumulate
-    in ``loop.returns`` and ``loop.lengths``.
-    """
-    while not budget.done(loop.env_steps, loop.tracker.count):
-        episodes_before = len(loop.returns)
-        steps = rollout_steps
-        left = budget.steps_left(loop.env_steps)
-        if left is not None:
-            steps = min(steps, math.ceil(left / loop.num_envs))
-        metrics = iteration(steps)
-        metrics["sps"] = loop.sps
-        ep_returns, ep_lengths, ep_steps = loop.tracker.drain()
-        loop.returns.extend(ep_returns)
-        loop.lengths.extend(ep_lengths)
-        if callback is not None:
-            callback(
-                Progress(
-                    loop.env_steps,
-                    loop.tracker.count,
-                    ep_returns,
-                    ep_lengths,
-                    ep_steps,
-                    metrics,
-                    agent,
-                )
-            )
-        if failing is not None and failing.stops(loop.returns, episodes_before):
-            break
-        if checkpointer is not None and not budget.done(loop.env_steps, loop.tracker.count):
-            checkpointer.maybe_save(loop.env_steps)

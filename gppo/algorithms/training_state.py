@@ -224,6 +224,19 @@ class EnvRun:
     tracker: EpisodeTracker
     returns: list[float] = dataclasses.field(default_factory=list)
     lengths: list[int] = dataclasses.field(default_factory=list)
+    #: Wall clock and env-step count at the start or resumption: throughput counts this
+    #: process's steps only.
+    started: float = dataclasses.field(default_factory=time.perf_counter, init=False, repr=False)
+    started_steps: int = dataclasses.field(default=0, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.started_steps = self.env_steps
+
+    @property
+    def sps(self) -> float:
+        """Env steps per second since the run started or resumed (wall clock)."""
+        steps = self.env_steps - self.started_steps
+        return steps / max(time.perf_counter() - self.started, 1e-9)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -244,6 +257,7 @@ class EnvRun:
         self.returns[:] = state["returns"]
         self.lengths[:] = state["lengths"]
         restore_vector_env_state(self.envs, state["envs"])
+        self.started, self.started_steps = time.perf_counter(), self.env_steps
 
 
 class Stateful(Protocol):
