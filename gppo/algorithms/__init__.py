@@ -1,4 +1,4 @@
-"""Training algorithms (PPO, DDPG) behind one registry and one entry point."""
+"""Training algorithms (PPO, GPPO, DDPG) behind one registry and one entry point."""
 
 from typing import TYPE_CHECKING
 
