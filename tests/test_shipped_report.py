@@ -1,5 +1,5 @@
-"""The shipped studies (paper-cpu and the three GPPO ablation studies) regenerate their
-reports' tables, byte for byte, offline.
+"""The shipped studies (the two editions of the paper comparison, paper-cpu and paper-cpu-2, and
+the three GPPO ablation studies) regenerate their reports' tables, byte for byte, offline.
 
 ``reports/<study>/store/`` is the study folder of the real run of ``studies/<study>.yaml``
 that ``reports/<study>/`` was generated from (its MLflow store and artifacts, without the
@@ -34,6 +34,11 @@ def _files(folder: Path) -> dict[str, bytes]:
     ("study", "extra", "expected"),
     [
         ("paper-cpu", ["--compare", "paper"], ("paper.md", "grid.md", "training_distance.md")),
+        (
+            "paper-cpu-2",
+            ["--compare", "paper"],
+            ("paper.md", "protocols.md", "seeds.md", "training_distance.md"),
+        ),
         ("gppo-ablation", [], ("training_distance.md", "robustness.md")),
         ("gppo-ablation-protocol", [], ("training_distance.md", "robustness.md")),
         ("gppo-ablation-value-mean", [], ("training_distance.md", "robustness.md")),
