@@ -31,19 +31,19 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: The formerly flaky tests (pytest node ids, relative to the repository root).
 FLAKY = (
-    "tests/test_study_services.py::test_four_workers_on_one_sqlite_store_lose_no_metric",
-    "tests/test_study_services.py::test_a_study_tracked_by_an_mlflow_server",
-    "tests/test_study_services.py::test_a_study_on_a_ray_cluster",
-    "tests/test_study_runner.py::test_an_interrupted_study_completes_on_the_next_run",
-    "tests/test_tuning.py::"
+    "tests/study/test_study_services.py::test_four_workers_on_one_sqlite_store_lose_no_metric",
+    "tests/study/test_study_services.py::test_a_study_tracked_by_an_mlflow_server",
+    "tests/study/test_study_services.py::test_a_study_on_a_ray_cluster",
+    "tests/study/test_study_runner.py::test_an_interrupted_study_completes_on_the_next_run",
+    "tests/tuning/test_tuning.py::"
     "test_tuning_resumes_after_an_interruption_without_repeating_finished_trials",
-    "tests/test_results.py::test_the_synthetic_store_holds_one_finished_run_per_cell",
+    "tests/tracking/test_results.py::test_the_synthetic_store_holds_one_finished_run_per_cell",
     # Waits on other processes too: a second runner against a running study's lock, a Ray
     # task no node can place (a bounded wait), a store created on a disk that fills up.
-    "tests/test_cli_exit_codes.py::test_a_second_run_of_a_running_study_refuses_with_exit_2",
-    "tests/test_study_services.py::"
+    "tests/e2e/test_cli_exit_codes.py::test_a_second_run_of_a_running_study_refuses_with_exit_2",
+    "tests/study/test_study_services.py::"
     "test_a_task_no_node_can_place_is_refused_in_bounded_time_before_any_run",
-    "tests/test_preflight.py::"
+    "tests/tracking/test_preflight.py::"
     "test_a_full_disk_while_the_store_is_made_leaves_nothing_that_blocks_the_rerun",
 )
 

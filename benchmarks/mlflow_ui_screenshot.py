@@ -29,7 +29,7 @@ from pathlib import Path
 from mlflow.tracking import MlflowClient
 
 from gppo.cli import main as gppo_study
-from gppo.study.spec import load_study
+from gppo.spec.study_spec import load_study
 
 TINY = """\
 name: screenshot

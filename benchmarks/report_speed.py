@@ -6,7 +6,7 @@ Hopper-v5, Walker2d-v5 and Humanoid-v5, trained under 5 perturbations (nominal, 
 x1.5, Moon, mass x1.2) and evaluated under the same 5, 5 seeds: 300 FINISHED MLflow runs in
 a sqlite store carrying what the runner logs (tags, params, final metrics, ``--episodes``
 training returns per run, GPPO's four uncertainty histories, ``evaluation.csv`` with 100
-episodes per perturbation), built by ``tests/test_results.py``'s ``write_synthetic_study``.
+episodes per perturbation), built by ``tests/synthetic_study.py``'s ``write_synthetic_study``.
 Building it is not timed. Timed: the ``gppo-study report`` console script as a user runs it,
 in a fresh process (start-up, imports, reading MLflow, every estimate, table and figure).
 
@@ -30,10 +30,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-# The synthetic store's builder lives with the tests that check it reads back as the runner's.
+# The synthetic store's builder is a helper of the tests (tests/synthetic_study.py).
 sys.path.insert(0, str(ROOT / "tests"))
 
-from test_results import write_synthetic_study  # noqa: E402
+from synthetic_study import write_synthetic_study  # noqa: E402
 
 ALGORITHMS = ("gppo", "ppo", "ddpg")
 PERTURBATIONS = ("nominal", "gravity=0.5", "gravity=1.5", "gravity=moon", "mass=1.2")

@@ -33,10 +33,10 @@ from pathlib import Path
 import yaml
 
 from gppo.run_core import execute
+from gppo.spec.plan import Plan, expand
+from gppo.spec.study_spec import StudySpec, load_study
 from gppo.study.executors import Event, LocalExecutor
-from gppo.study.plan import Plan, expand
 from gppo.study.runner import run_study
-from gppo.study.spec import StudySpec, load_study
 
 ENV = "InvertedPendulum-v5"
 

@@ -35,10 +35,10 @@ from pathlib import Path
 
 import yaml
 
+from gppo.spec.plan import expand
+from gppo.spec.study_spec import load_study
 from gppo.study.executors import Event, LocalExecutor
-from gppo.study.plan import expand
 from gppo.study.runner import run_study
-from gppo.study.spec import load_study
 
 ENV = "InvertedPendulum-v5"
 #: variant -> (system_metrics, MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL or None for MLflow's)

@@ -20,8 +20,9 @@ from gppo.envs.make import EnvSpec
 from gppo.envs.perturbations import parse_perturbation
 from gppo.evaluation import evaluate
 from gppo.run_core import EVAL_SEED_OFFSET
-from gppo.study.spec import load_study, read_overrides
-from gppo.study.tuning.job import tuning_job
+from gppo.spec.algorithm_entry import read_overrides
+from gppo.spec.study_spec import load_study
+from gppo.tuning.job import tuning_job
 
 
 def seeds_of(text: str) -> list[int]:

@@ -1,7 +1,7 @@
 """Package namespaces whose names are imported on first use.
 
 A package's ``__init__`` that imported its submodules eagerly would make any import under it
-(``gppo.study.study_file``, ``gppo.algorithms.presets``) import torch, MLflow or the
+(``gppo.spec.study_file``, ``gppo.algorithms.presets``) import torch, MLflow or the
 statistics as well: seconds before the CLI can answer ``--help`` or name a study file's
 error. The packages list where each public name lives instead, and ``lazy_exports`` fetches
 it when it is first asked for (PEP 562).

@@ -1,7 +1,7 @@
 """One run, the same for every caller: train, evaluate, save resumable states, report.
 
 A study cell, each seed of a tuning trial and ``gppo-study train`` are one thing: a resolved run
-(:class:`RunPlan`: algorithm, hyperparameters, env, seed, budget, evaluation plan) that the
+(:class:`RunPlan`: algorithm, resolved config, env, seed, budget, evaluation plan) that the
 engine trains while its live agent is evaluated every ``evaluation.every`` env steps, whose
 resumable training state is handed out on a schedule, and whose trained agent is evaluated at
 the end on each evaluation variant. :func:`execute` does exactly that and reports everything
@@ -12,14 +12,20 @@ library.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from gppo import arithmetic
-from gppo.algorithms import Budget, Checkpointing, Progress, ProgressCallback, TrainResult, train
-from gppo.algorithms.registry import check_device, check_threads, get_algorithm
+from gppo.algorithms import Budget, Checkpointing, Progress, ProgressCallback, TrainResult
+from gppo.algorithms.registry import (
+    check_config,
+    check_device,
+    check_threads,
+    get_algorithm,
+    train_config,
+)
 from gppo.checkpoint import save_checkpoint
 from gppo.choices import ActionMode
 from gppo.envs.make import EnvSpec, check_env_id, make_env
@@ -63,7 +69,9 @@ class RunPlan:
         seed: the one seed of the run (evaluations use ``seed + EVAL_SEED_OFFSET``).
         budget: env steps or episodes.
         evaluation: the periodic and final evaluations.
-        overrides: hyperparameters by field name, on top of the algorithm's defaults.
+        config: the algorithm's frozen config dataclass, resolved once by whoever made the plan
+            (``make_config``: defaults, then preset and overrides); nothing downstream
+            rebuilds it.
         device, threads: where and on how many torch threads to train (see
             :func:`gppo.algorithms.train`).
         arithmetic: the kernels the run computes with (:mod:`gppo.arithmetic`); the process
@@ -76,7 +84,7 @@ class RunPlan:
     seed: int
     budget: Budget
     evaluation: EvaluationPlan
-    overrides: Mapping[str, Any] = field(default_factory=dict)
+    config: Any
     device: str = "cpu"
     threads: int | None = 1
     arithmetic: arithmetic.Mode = "native"
@@ -104,7 +112,7 @@ class RunPlan:
         check_device(self.device)
         check_threads(self.threads)
         check_env_id(self.env.env_id)
-        get_algorithm(self.algorithm).make_config(self.overrides)
+        check_config(get_algorithm(self.algorithm), self.config)
         evaluation = self.evaluation
         for perturbation in {self.env.perturbation, *evaluation.perturbations, *evaluation.grid}:
             env = make_env(self.env.env_id, perturbation)
@@ -131,19 +139,23 @@ class RunHooks:
 
 @dataclass(frozen=True)
 class RunOutput:
-    """A finished run: the resolved config, the training result, the final evaluation in the
+    """A finished run: its plan, the training result, the final evaluation in the
     headline mode (one result per evaluation variant, in the plan's order), the final
     evaluation in each further mode of the plan (by mode, likewise), the grid's (one per grid
     point, in the plan's order; empty without a grid) and what decided its kernels
     (:func:`gppo.arithmetic.describe`)."""
 
     plan: RunPlan
-    config: Any
     result: TrainResult
     evaluations: list[EvalResult]
     grid_evaluations: list[EvalResult] = field(default_factory=list)
     arithmetic: dict[str, str] = field(default_factory=dict)
     mode_evaluations: dict[ActionMode, list[EvalResult]] = field(default_factory=dict)
+
+    @property
+    def config(self) -> Any:
+        """The resolved config the run trained with (its plan's)."""
+        return self.plan.config
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write the trained run's checkpoint (:func:`gppo.checkpoint.save_checkpoint`)."""
@@ -233,12 +245,12 @@ def execute(
             checkpointing.every_seconds,
             resume_from,
         )
-    config, result = train(
+    result = train_config(
         plan.algorithm,
+        plan.config,
         plan.env,
         plan.seed,
         plan.budget,
-        plan.overrides,
         report,
         plan.device,
         plan.threads,
@@ -251,4 +263,4 @@ def execute(
         mode: _evaluate_all(plan, result.agent, episodes, eval_envs, mode)
         for mode in plan.evaluation.modes[1:]
     }
-    return RunOutput(plan, config, result, evaluations, grid, arithmetic.describe(), others)
+    return RunOutput(plan, result, evaluations, grid, arithmetic.describe(), others)

@@ -71,8 +71,8 @@ def pytest_configure(config: pytest.Config) -> None:
         raise pytest.UsageError(_TIMEOUT_MISSING.format(python=sys.executable))
 
 
-#: The fixtures that start a Ray cluster (tests/test_study_services.py's head, and
-#: tests/test_ray_node_failure.py's head and nodes): the tests that use them never run at the
+#: The fixtures that start a Ray cluster (tests/study/test_study_services.py's head, and
+#: tests/study/test_ray_node_failure.py's head and nodes): the tests that use them never run at the
 #: same time as each other when the suite runs on several pytest-xdist workers (Ray's ports
 #: and its shared temp folder).
 _CLUSTER_FIXTURES = ("ray_head", "cluster")

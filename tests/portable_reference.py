@@ -5,7 +5,8 @@ evaluation return, and a sha256 of each saved tensor of the trained networks, be
 resolved config (so that a changed default reads as such, not as a change of arithmetic).
 
 ``reports/portable/reference.json`` holds one such record, with the CPU it was made on and the
-commit; ``tests/test_portable_reference.py`` makes a fresh one and compares. Written anew with::
+commit; ``tests/engine/test_portable_reference.py`` makes a fresh one and compares. Written
+anew with::
 
     python tests/portable_reference.py reports/portable/reference.json
 

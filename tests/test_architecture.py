@@ -1,15 +1,17 @@
 """The layering of the package, checked on its source with ``ast``.
 
-Data flows one way (docs/design.md): the engine (envs, models, algorithms, agent, evaluation,
-checkpoint, the run core) knows nothing of studies, analysis, MLflow, Optuna, Ray or the CLI;
-and only ``cli.py`` prints, everything else logs.
+Data flows one way (docs/design.md). Every module of ``gppo`` belongs to one layer, and a
+module imports only from its own layer or those below it, bottom to top:
 
-Inside the study package, imports only go *down*: a subpackage of ``gppo/study`` (``tuning``)
-builds on the modules beside it, so a module of ``gppo/study`` itself may not import from any of
-its subpackages. An *upward* import is one from a module to a package nested below its own, here
-any import of ``gppo.study.<subpackage>`` (or of something in it) by a module directly in
-``gppo/study/``; the subpackage's own modules may import each other and everything in
-``gppo/study/``.
+    base < envs < models < algorithms < run core < analysis < spec < tracking < study < tuning < cli
+
+(base: errors, lazy imports, the ``Literal`` choices, folders, URIs, seeds, arithmetic; models
+includes the agent that acts with them; run core: training, evaluating and checkpointing one
+run). An *upward* import is one from a module to a layer above its own; it is refused even for
+type checking and even inside a function, since the layer below must make sense without the
+one above. Third-party doors have one owner each: only ``gppo.tracking`` imports MLflow, only
+``gppo.tuning`` Optuna, only ``gppo.study`` Ray; the analysis imports no torch. The module-level
+imports have no cycle, and only the CLI prints.
 """
 
 from __future__ import annotations
@@ -22,34 +24,75 @@ import pytest
 import gppo
 
 PACKAGE = Path(gppo.__file__).resolve().parent
-ENGINE_DIRS = ("envs", "models", "algorithms")
-ENGINE_FILES = (
-    "agent.py",
-    "choices.py",
-    "arithmetic.py",
-    "evaluation.py",
-    "checkpoint.py",
-    "errors.py",
-    "run_core.py",
-    "run_folder.py",
-    "__init__.py",
+
+#: The layers, bottom to top: each a name and the modules (or packages, with everything in
+#: them) that make it up.
+LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    (
+        "base",
+        (
+            "gppo",
+            "gppo.errors",
+            "gppo.lazy",
+            "gppo.choices",
+            "gppo.folders",
+            "gppo.uris",
+            "gppo.seeds",
+            "gppo.arithmetic",
+        ),
+    ),
+    ("envs", ("gppo.envs",)),
+    ("models", ("gppo.models", "gppo.agent")),
+    ("algorithms", ("gppo.algorithms",)),
+    ("run core", ("gppo.evaluation", "gppo.checkpoint", "gppo.run_core", "gppo.run_folder")),
+    ("analysis", ("gppo.analysis",)),
+    ("spec", ("gppo.spec",)),
+    ("tracking", ("gppo.tracking",)),
+    ("study", ("gppo.study",)),
+    ("tuning", ("gppo.tuning",)),
+    ("cli", ("gppo.cli",)),
 )
-FORBIDDEN = ("mlflow", "optuna", "ray", "gppo.study", "gppo.analysis", "gppo.cli")
+LAYER_NAMES = [name for name, _ in LAYERS]
+#: Third-party packages and the one layer that may import each.
+OWNERS = {"mlflow": "tracking", "optuna": "tuning", "ray": "study"}
+#: What analysis never imports: it reads only the tidy frames that gppo.tracking.results fills.
+ANALYSIS_NEVER = ("torch", "gpytorch")
 
 
-def _module_name(path: Path) -> str:
+def module_name(path: Path) -> str:
+    """The dotted name of a source file of the package."""
     parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def imported_modules(source: str, module: str, is_package: bool = False) -> set[str]:
+MODULES = {module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def layer_of(module: str) -> str | None:
+    """The layer of a ``gppo`` module (the longest listed prefix decides); ``None`` if none."""
+    matches = [
+        (len(member), name)
+        for name, members in LAYERS
+        for member in members
+        if module == member or module.startswith(member + ".")
+    ]
+    return max(matches)[1] if matches else None
+
+
+def imported_modules(
+    source: str, module: str, is_package: bool = False, top_level_only: bool = False
+) -> set[str]:
     """Every module a source file imports, relative imports resolved against ``module``.
 
-    ``from a import b`` yields both ``a`` and ``a.b`` (``b`` may be a submodule).
+    ``from a import b`` yields both ``a`` and ``a.b`` (``b`` may be a submodule). With
+    ``top_level_only``, only the imports that run when the module is imported: not those in
+    functions, nor those under ``if TYPE_CHECKING``.
     """
     package = module if is_package else module.rpartition(".")[0]
+    tree = ast.parse(source)
+    nodes = list(_top_level(tree.body)) if top_level_only else list(ast.walk(tree))
     names: set[str] = set()
-    for node in ast.walk(ast.parse(source)):
+    for node in nodes:
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -63,9 +106,79 @@ def imported_modules(source: str, module: str, is_package: bool = False) -> set[
     return names
 
 
-def is_forbidden(name: str) -> bool:
-    """Whether ``name`` is one of :data:`FORBIDDEN` or inside one."""
-    return any(name == f or name.startswith(f + ".") for f in FORBIDDEN)
+def _top_level(body: list[ast.stmt]) -> list[ast.stmt]:
+    out: list[ast.stmt] = []
+    for node in body:
+        if isinstance(node, ast.If):
+            test = ast.unparse(node.test)
+            if test not in ("TYPE_CHECKING", "typing.TYPE_CHECKING"):
+                out += _top_level(node.body) + _top_level(node.orelse)
+        elif isinstance(node, ast.Try):
+            out += _top_level(node.body) + _top_level(node.orelse) + _top_level(node.finalbody)
+            for handler in node.handlers:
+                out += _top_level(handler.body)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            out.append(node)
+    return out
+
+
+def upward(module: str, names: set[str]) -> list[str]:
+    """The ``gppo`` modules among ``names`` that lie in a layer above ``module``'s."""
+    own = LAYER_NAMES.index(layer_of(module) or "cli")
+    return sorted(
+        n
+        for n in names
+        if n in MODULES and (layer := layer_of(n)) is not None and LAYER_NAMES.index(layer) > own
+    )
+
+
+def foreign_doors(module: str, names: set[str]) -> list[str]:
+    """The third-party imports among ``names`` that ``module``'s layer may not make."""
+    layer = layer_of(module)
+    bad = [
+        n
+        for n in names
+        for package, owner in OWNERS.items()
+        if (n == package or n.startswith(package + ".")) and layer != owner
+    ]
+    if layer == "analysis":
+        bad += [n for n in names if n.split(".")[0] in ANALYSIS_NEVER]
+    return sorted(bad)
+
+
+def module_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in sorted(graph.get(node, ())):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return found
 
 
 def print_calls(source: str) -> list[int]:
@@ -79,105 +192,65 @@ def print_calls(source: str) -> list[int]:
     ]
 
 
-def _engine_files() -> list[Path]:
-    files = [PACKAGE / name for name in ENGINE_FILES if (PACKAGE / name).exists()]
-    for directory in ENGINE_DIRS:
-        files += sorted((PACKAGE / directory).rglob("*.py"))
-    return files
+def _imports(path: Path, top_level_only: bool = False) -> set[str]:
+    name = module_name(path)
+    return imported_modules(path.read_text(), name, path.name == "__init__.py", top_level_only)
 
 
-ENGINE = _engine_files()
-NOT_CLI = sorted(p for p in PACKAGE.rglob("*.py") if p != PACKAGE / "cli.py")
-ANALYSIS = sorted((PACKAGE / "analysis").rglob("*.py"))
-#: Analysis reads only the tidy frames that gppo.study.results fills (docs/design.md): never MLflow,
-#: the study runner, the CLI or the engine's training code.
-ANALYSIS_FORBIDDEN = (
-    *FORBIDDEN,
-    "torch",
-    "gpytorch",
-    "gppo.algorithms",
-    "gppo.models",
-    "gppo.envs",
-    "gppo.agent",
-    "gppo.evaluation",
-    "gppo.checkpoint",
-)
-
-
-STUDY = PACKAGE / "study"
-#: The modules directly in gppo/study (not in a subpackage of it).
-STUDY_TOP = sorted(STUDY.glob("*.py"))
-#: The subpackages of gppo/study, as dotted module names (``gppo.study.tuning``).
-STUDY_SUBPACKAGES = tuple(
-    f"gppo.study.{p.name}" for p in sorted(STUDY.iterdir()) if (p / "__init__.py").exists()
-)
-
-
-def upward_imports(names: set[str]) -> list[str]:
-    """The names that a module directly in ``gppo/study`` may not import: those in one of its
-    subpackages (see the module docstring)."""
-    return sorted(
-        n for n in names if any(n == s or n.startswith(s + ".") for s in STUDY_SUBPACKAGES)
-    )
-
-
-def test_the_checks_see_the_engine() -> None:
-    """The file lists are not empty by accident (a moved package would make the tests vacuous)."""
-    names = {p.relative_to(PACKAGE).as_posix() for p in ENGINE}
-    assert {
-        "algorithms/ppo.py",
-        "envs/make.py",
-        "models/mlp.py",
-        "checkpoint.py",
-        "run_core.py",
-    } <= names
-    assert PACKAGE / "envs" / "make.py" in NOT_CLI
-    assert PACKAGE / "analysis" / "stats.py" in ANALYSIS
-    assert (PACKAGE / "cli.py").exists()
-    assert STUDY / "spec.py" in STUDY_TOP
-    assert STUDY / "tuning" / "trial.py" not in STUDY_TOP
-    assert "gppo.study.tuning" in STUDY_SUBPACKAGES
+def test_every_module_has_a_layer() -> None:
+    """A new top-level module or package must be placed in a layer, not slip past the checks."""
+    assert not [m for m in MODULES if layer_of(m) is None]
+    assert layer_of("gppo.tracking.store") == "tracking"
+    assert layer_of("gppo.agent") == "models"
+    assert layer_of("gppo") == "base"
+    assert {"gppo.spec.plan", "gppo.study.runner", "gppo.tuning.trial", "gppo.cli"} <= set(MODULES)
 
 
 @pytest.mark.parametrize(
     ("source", "module", "expected"),
     [
-        ("import mlflow.tracking", "gppo.envs.make", True),
-        ("from optuna import Trial", "gppo.envs.make", True),
+        ("from gppo.study.runner import run_study", "gppo.spec.plan", ["gppo.study.runner"]),
+        (
+            "from ..tracking import store",
+            "gppo.spec.plan",
+            ["gppo.tracking", "gppo.tracking.store"],
+        ),
+        ("import gppo.tuning.search", "gppo.study.runner", ["gppo.tuning.search"]),
+        ("from gppo import cli", "gppo.algorithms.ppo", ["gppo.cli"]),
+        ("from gppo.run_core import train_run", "gppo.envs.make", ["gppo.run_core"]),
+        ("from gppo.models.mlp import MLP", "gppo.envs.make", ["gppo.models.mlp"]),
+        ("from gppo.spec.plan import Plan", "gppo.tracking.store", []),
+        ("from .returns import gae", "gppo.algorithms.ppo", []),
+        ("from gppo.errors import UsageError", "gppo.errors", []),
+    ],
+)
+def test_upward_import_checker(source: str, module: str, expected: list[str]) -> None:
+    """The checker itself: an import of a higher layer is caught by any spelling (absolute,
+    relative, a package or a module in it), and an import of the same or a lower one is not."""
+    assert upward(module, imported_modules(source, module)) == expected
+
+
+@pytest.mark.parametrize(
+    ("source", "module", "bad"),
+    [
+        ("import mlflow.tracking", "gppo.study.cell", True),
+        ("from mlflow.entities import Run", "gppo.tracking.store", False),
+        ("from optuna import Trial", "gppo.cli", True),
+        ("import optuna", "gppo.tuning.search", False),
         ("import ray", "gppo.agent", True),
-        ("from gppo import cli", "gppo.agent", True),
-        ("from gppo.study.runner import run", "gppo.agent", True),
-        ("from ..analysis import stats", "gppo.algorithms.ppo", True),
-        ("from .. import cli", "gppo.algorithms.ppo", True),
-        ("from . import study", "gppo", True),
         ("import rayon", "gppo.agent", False),
-        ("from gppo.envs import make_env", "gppo.agent", False),
-        ("from .returns import gae", "gppo.algorithms.ppo", False),
+        ("import torch", "gppo.analysis.stats", True),
     ],
 )
-def test_import_checker(source: str, module: str, expected: bool) -> None:
-    """The checker itself: it catches direct, from- and relative imports, and nothing else."""
-    names = imported_modules(source, module, is_package=module == "gppo")
-    assert any(is_forbidden(n) for n in names) is expected
+def test_door_checker(source: str, module: str, bad: bool) -> None:
+    """The checker itself: MLflow, Optuna and Ray are refused outside their owning layer."""
+    assert bool(foreign_doors(module, imported_modules(source, module))) is bad
 
 
-@pytest.mark.parametrize(
-    ("source", "module", "expected"),
-    [
-        ("from gppo.study.tuning.spec import TuningSpec", "gppo.study.spec", True),
-        ("from gppo.study.tuning import trial", "gppo.study.progress", True),
-        ("import gppo.study.tuning.search", "gppo.study.runner", True),
-        ("from .tuning.job import TuningJob", "gppo.study.runner", True),
-        ("from . import tuning", "gppo.study.runner", True),
-        ("from gppo.study.tuning_spec import TuningSpec", "gppo.study.spec", False),
-        ("from gppo.study.tracking import Store", "gppo.study.runner", False),
-        ("from .plan import Plan", "gppo.study.runner", False),
-    ],
-)
-def test_upward_import_checker(source: str, module: str, expected: bool) -> None:
-    """The checker itself: an import of a study subpackage from beside it is caught, by any
-    spelling (the spec importing the tuning section from ``tuning/spec.py`` was one)."""
-    assert bool(upward_imports(imported_modules(source, module))) is expected
+def test_cycle_checker() -> None:
+    """The checker itself: a cycle of three is found, a chain is not."""
+    assert module_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert module_cycles({"a": {"b"}, "b": {"c"}}) == []
 
 
 def test_print_checker() -> None:
@@ -186,36 +259,53 @@ def test_print_checker() -> None:
     assert print_calls("console.print('x')\n") == []
 
 
-@pytest.mark.parametrize("path", ENGINE, ids=lambda p: p.relative_to(PACKAGE).as_posix())
-def test_engine_imports_nothing_upstream(path: Path) -> None:
-    """No engine module imports MLflow, Optuna, Ray, the study runner, analysis or the CLI."""
-    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
-    bad = sorted(n for n in names if is_forbidden(n))
+@pytest.mark.parametrize("path", MODULES.values(), ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_no_module_imports_a_layer_above_its_own(path: Path) -> None:
+    """No import, anywhere in a module (type checking and functions included), reaches up."""
+    bad = upward(module_name(path), _imports(path))
+    assert not bad, f"{path.relative_to(PACKAGE)} ({layer_of(module_name(path))}) imports {bad}"
+
+
+@pytest.mark.parametrize("path", MODULES.values(), ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_third_party_doors_have_one_owner(path: Path) -> None:
+    """Only tracking imports MLflow, only tuning Optuna, only study Ray; analysis no torch."""
+    bad = foreign_doors(module_name(path), _imports(path))
     assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
 
 
-@pytest.mark.parametrize("path", ANALYSIS, ids=lambda p: p.relative_to(PACKAGE).as_posix())
-def test_analysis_reads_only_the_frames(path: Path) -> None:
-    """Analysis imports neither MLflow, the runner, the CLI nor the engine's training code."""
-    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
-    own = {n for n in names if n == "gppo.analysis" or n.startswith("gppo.analysis.")}
-    bad = sorted(
-        n for n in names - own if any(n == f or n.startswith(f + ".") for f in ANALYSIS_FORBIDDEN)
-    )
-    assert not bad, f"{path.relative_to(PACKAGE)} imports {bad}"
+def test_module_level_imports_have_no_cycle() -> None:
+    """Importing any module never needs a module that needs it back."""
+    graph = {
+        name: {n for n in _imports(path, top_level_only=True) if n in MODULES and n != name}
+        for name, path in MODULES.items()
+    }
+    assert module_cycles(graph) == []
 
 
-@pytest.mark.parametrize("path", STUDY_TOP, ids=lambda p: p.relative_to(PACKAGE).as_posix())
-def test_the_study_package_imports_nothing_upward(path: Path) -> None:
-    """A module of ``gppo/study`` imports nothing from a subpackage of it (``gppo/study/tuning``),
-    not even for type checking: the subpackages build on it, not it on them."""
-    names = imported_modules(path.read_text(), _module_name(path), path.name == "__init__.py")
-    bad = upward_imports(names)
-    assert not bad, f"{path.relative_to(PACKAGE)} imports {bad} (upward)"
+def test_worker_preload_names_real_modules_of_its_layer() -> None:
+    """The modules the study's fork server imports up front, named as strings, exist, and none
+    of the project's lies above the layer that names them (tuning adds its own)."""
+    import importlib.util
+
+    from gppo.study.workers import WORKER_MODULES
+    from gppo.tuning.runner import TUNING_WORKER_MODULES
+
+    for owner, names in (
+        ("gppo.study.workers", WORKER_MODULES),
+        ("gppo.tuning.runner", TUNING_WORKER_MODULES),
+    ):
+        for name in names:
+            assert importlib.util.find_spec(name) is not None, name
+        assert upward(owner, set(names)) == [], owner
+    assert set(WORKER_MODULES) < set(TUNING_WORKER_MODULES)
 
 
-@pytest.mark.parametrize("path", NOT_CLI, ids=lambda p: p.relative_to(PACKAGE).as_posix())
+@pytest.mark.parametrize(
+    "path",
+    [p for p in MODULES.values() if layer_of(module_name(p)) != "cli"],
+    ids=lambda p: p.relative_to(PACKAGE).as_posix(),
+)
 def test_only_cli_prints(path: Path) -> None:
-    """Library code logs; only ``cli.py`` calls ``print``."""
+    """Library code logs; only the CLI calls ``print``."""
     lines = print_calls(path.read_text())
     assert not lines, f"{path.relative_to(PACKAGE)} calls print() on lines {lines}"

@@ -129,14 +129,44 @@ def train(
     threads: int | None = 1,
     checkpointing: Checkpointing | None = None,
 ) -> tuple[Any, TrainResult]:
-    """Train a registered algorithm: the common entry point of the engine.
+    """Train a registered algorithm with ``overrides`` on its defaults: the engine's entry point
+    for a caller that holds hyperparameters by name (a benchmark, a test).
 
     Args:
-        algorithm: registry name (``ppo``, ``ddpg``).
+        algorithm: registry name (``gppo``, ``ppo``, ``ddpg``).
+        overrides: hyperparameters by field name.
+        env, seed, budget, callback, device, threads, checkpointing: as for
+            :func:`train_config`.
+
+    Returns:
+        ``(config, result)``: the resolved config and the training result.
+    """
+    config = get_algorithm(algorithm).make_config(overrides)
+    result = train_config(
+        algorithm, config, env, seed, budget, callback, device, threads, checkpointing
+    )
+    return config, result
+
+
+def train_config(
+    algorithm: str,
+    config: Any,
+    env: EnvSpec,
+    seed: int,
+    budget: Budget,
+    callback: ProgressCallback | None = None,
+    device: str = "cpu",
+    threads: int | None = 1,
+    checkpointing: Checkpointing | None = None,
+) -> TrainResult:
+    """Train a registered algorithm with its resolved config: the one place that trains.
+
+    Args:
+        algorithm: registry name (``gppo``, ``ppo``, ``ddpg``).
+        config: the algorithm's frozen config dataclass, resolved (``make_config``).
         env: what to train on; its ``num_envs`` is used as given.
         seed: the one seed of the run (network init, action noise, minibatches, env resets).
         budget: env steps or episodes.
-        overrides: hyperparameters by field name.
         callback: receives :class:`~gppo.algorithms.progress.Progress` reports.
         device: ``cpu`` (default) or a CUDA device where one is present.
         threads: torch intra-op threads; one per training process is fastest for these small
@@ -145,11 +175,11 @@ def train(
         checkpointing: save the resumable training state on a schedule and/or resume from
             one (:class:`~gppo.algorithms.training_state.Checkpointing`).
 
-    Returns:
-        ``(config, result)``: the resolved config and the training result.
+    Raises:
+        UsageError: ``config`` is not ``algorithm``'s, or the device or threads cannot be had.
     """
     entry = get_algorithm(algorithm)
-    config = entry.make_config(overrides)
+    check_config(entry, config)
     check_device(device)
     check_threads(threads)
     if threads is not None:
@@ -168,7 +198,19 @@ def train(
 
     result = entry.train(config, env, seed, budget, checked, device, checkpointing)
     require_finite(result.modules, "by the end of training")
-    return config, result
+    return result
+
+
+def check_config(entry: ConfigEntry, config: Any) -> None:
+    """Refuse a config that is not an instance of ``entry``'s config class.
+
+    Raises:
+        UsageError: naming the algorithm and the config's type.
+    """
+    if not isinstance(config, entry.config_cls):
+        raise UsageError(
+            f"{entry.name} trains with a {entry.config_cls.__name__}, not a {type(config).__name__}"
+        )
 
 
 def require_finite(modules: Mapping[str, nn.Module], when: str) -> None:

@@ -25,27 +25,23 @@ from gppo import arithmetic
 from gppo.algorithms import Checkpointing, Progress
 from gppo.evaluation import EPISODE_TABLE_COLUMNS, EvalResult, episode_table
 from gppo.run_core import RunHooks, execute
-from gppo.study import system_metrics
-from gppo.study.plan import RunSpec
+from gppo.spec.plan import RunSpec
 from gppo.study.session import TrackingContext
 from gppo.study.states import StateMarker, StatePolicy, read_marker
 from gppo.study.states import load as load_state
 from gppo.study.states import remove as remove_state
 from gppo.study.states import save as save_state
-from gppo.study.tracking import (
-    HASH,
-    PARENT,
-    MetricBuffer,
-    RunTracker,
-    Store,
+from gppo.tracking import system_metrics
+from gppo.tracking.metric_buffer import MetricBuffer, RunTracker, logged_points
+from gppo.tracking.records import newest
+from gppo.tracking.store import Store, shared_store
+from gppo.tracking.tags import (
     arithmetic_tags,
     cell_tags,
     flatten,
-    logged_points,
     metric_key,
     numerics_tags,
     role_filter,
-    shared_store,
 )
 
 log = logging.getLogger(__name__)
@@ -105,9 +101,9 @@ def _resumable_run(store: Store, run: RunSpec, states: StatePolicy | None) -> st
     previous = store.get_run(marker.run_id)
     if (
         previous is None
-        or previous.info.lifecycle_stage != "active"
-        or previous.info.status == "FINISHED"
-        or previous.data.tags.get(HASH) != run.config_hash
+        or not previous.active
+        or previous.finished
+        or previous.config_hash != run.config_hash
     ):
         remove_state(states.folder, run.config_hash)
         return None
@@ -123,8 +119,8 @@ def _earlier_attempt(store: Store, run: RunSpec, context: TrackingContext) -> st
     found = store.runs(
         context.experiment_id, role_filter("cell", running=True, config_hash=run.config_hash)
     )
-    mine = [r for r in found if r.data.tags.get(PARENT) == context.parent_run_id]
-    return str(max(mine, key=lambda r: r.info.start_time or 0).info.run_id) if mine else None
+    mine = [r for r in found if r.parent_run_id == context.parent_run_id]
+    return newest(mine).run_id if mine else None
 
 
 def execute_run(
@@ -164,7 +160,7 @@ def execute_run(
             params=flatten(
                 "",
                 {
-                    "config": run.config,
+                    "config": run.config_fields(),
                     "budget": spec["budget"],
                     "env": spec["env"],
                     "seed": run.seed,

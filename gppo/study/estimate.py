@@ -41,10 +41,11 @@ from rich.table import Table
 from rich.text import Text
 
 from gppo import arithmetic
-from gppo.algorithms import Budget, train
+from gppo.algorithms import Budget
 from gppo.algorithms.progress import Progress
+from gppo.algorithms.registry import train_config
 from gppo.evaluation import evaluate
-from gppo.study.plan import Plan, RunSpec, canonical_json
+from gppo.spec.plan import Plan, RunSpec, canonical_json
 from gppo.study.workers import worker_context
 
 #: Env steps of a calibration run, at least (GPPO's and PPO's default rollouts are 2,288 and
@@ -127,7 +128,9 @@ def schedule_length(durations: Sequence[float], workers: int) -> float:
 
 def calibration_key(run: RunSpec) -> str:
     """Runs that share this key train at the same speed: one calibration serves them all."""
-    return canonical_json([run.algorithm, run.config, run.env_id, run.num_envs, run.perturbation])
+    return canonical_json(
+        [run.algorithm, run.config_fields(), run.env_id, run.num_envs, run.perturbation]
+    )
 
 
 def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
@@ -149,7 +152,7 @@ def calibrate(run: RunSpec, steps: int = CALIBRATION_STEPS) -> Throughput:
         marks.append((progress.env_steps, time.thread_time()))
 
     t0 = time.thread_time()
-    _, result = train(run.algorithm, env, run.seed, Budget(steps), run.config, mark, threads=1)
+    result = train_config(run.algorithm, run.config, env, run.seed, Budget(steps), mark, threads=1)
     t_end = time.thread_time()
     start = next(((n, t) for n, t in marks if n >= steps // 2 and n < result.env_steps), (0, t0))
     train_rate = (result.env_steps - start[0]) / (t_end - start[1])

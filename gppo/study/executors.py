@@ -1,6 +1,6 @@
 """Executors: where the grid's runs execute. Local processes, or tasks on a Ray cluster.
 
-Both take the same :class:`~gppo.study.plan.RunSpec` s and call the same
+Both take the same :class:`~gppo.spec.plan.RunSpec` s and call the same
 :func:`~gppo.study.cell.execute_run`, and both report through the same events so that the
 runner's display and summary do not care which one ran the work.
 """
@@ -18,10 +18,10 @@ from typing import Any, Protocol
 
 from gppo import arithmetic
 from gppo.errors import UsageError
+from gppo.spec.plan import RunSpec
+from gppo.spec.study_spec import StudySpec
 from gppo.study.cell import RunOutcome, execute_run
-from gppo.study.plan import RunSpec
 from gppo.study.session import TrackingContext
-from gppo.study.spec import StudySpec
 from gppo.study.workers import run_in_workers, start_server, worker_queue
 
 #: The install that brings Ray, as the README gives it.

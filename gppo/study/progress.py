@@ -23,7 +23,7 @@ Clock = Callable[[], float]
 
 
 class TrialStateEvent(Protocol):
-    """What :class:`TuningProgress` reads of a trial event (``gppo.study.tuning.trial``): the
+    """What :class:`TuningProgress` reads of a trial event (``gppo.tuning.trial``): the
     trial's number and its state (``None``: started; ``EVALUATED``; or how it ended)."""
 
     @property

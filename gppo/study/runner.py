@@ -15,30 +15,24 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mlflow.entities import Run
-
 from gppo.errors import UsageError
 from gppo.folders import check_writable
+from gppo.spec.plan import Plan
+from gppo.spec.study_spec import StudySpec
 from gppo.study.cell import RunOutcome
 from gppo.study.executors import EventSink, Executor
-from gppo.study.plan import Plan
 from gppo.study.session import ParentRun, Session, study_session
-from gppo.study.spec import StudySpec
 from gppo.study.states import StatePolicy, read_marker
-from gppo.study.stores import check_tracking_store
-from gppo.study.tracking import (
-    HASH,
-    Store,
-    role_filter,
-    run_arithmetic_mode,
-    sqlite_path,
-    study_tags,
-)
+from gppo.tracking.preflight import check_tracking_store
+from gppo.tracking.records import RunRecord, cell_state
+from gppo.tracking.store import Store
+from gppo.tracking.tags import role_filter, run_arithmetic_mode, study_tags
+from gppo.uris import sqlite_path
 
 
 def check_study(spec: StudySpec) -> None:
     """Check what running ``spec`` writes to, creating nothing: the output folder (made or
-    written), the study's MLflow store (:func:`~gppo.study.stores.check_tracking_store`).
+    written), the study's MLflow store (:func:`~gppo.tracking.preflight.check_tracking_store`).
 
     Raises:
         UsageError: one line naming the folder, file or address and the cause.
@@ -56,23 +50,6 @@ def state_policy(spec: StudySpec) -> StatePolicy | None:
     return StatePolicy(folder, spec.checkpoint.every, spec.checkpoint.seconds)
 
 
-def cell_runs(store: Store, experiment_id: str) -> dict[str, list[Run]]:
-    """The study's child runs grouped by config hash (active runs only)."""
-    out: dict[str, list[Run]] = {}
-    for run in store.runs(experiment_id, role_filter("cell")):
-        out.setdefault(run.data.tags.get(HASH, ""), []).append(run)
-    return out
-
-
-def cell_status(runs: list[Run]) -> str:
-    """A cell's state from its runs: FINISHED if any finished, else the newest run's status."""
-    if not runs:
-        return "new"
-    if any(r.info.status == "FINISHED" for r in runs):
-        return "FINISHED"
-    return str(max(runs, key=lambda r: r.info.start_time or 0).info.status)
-
-
 def existing_study(spec: StudySpec) -> tuple[Store, str] | None:
     """The study's store and experiment id, if both exist; ``None`` otherwise. A sqlite store
     that does not exist yet is not created: looking is not running."""
@@ -80,8 +57,8 @@ def existing_study(spec: StudySpec) -> tuple[Store, str] | None:
     if db is not None and not db.exists():
         return None
     store = Store(spec.tracking_uri)
-    experiment = store.find_experiment(spec.name)
-    return None if experiment is None else (store, str(experiment.experiment_id))
+    experiment_id = store.find_experiment(spec.name)
+    return None if experiment_id is None else (store, experiment_id)
 
 
 def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
@@ -89,8 +66,9 @@ def statuses(spec: StudySpec, plan: Plan) -> dict[str, str]:
     found = existing_study(spec)
     if found is None:
         return {run.name: "new" for run in plan.runs}
-    grouped = cell_runs(*found)
-    return {run.name: cell_status(grouped.get(run.config_hash, [])) for run in plan.runs}
+    store, experiment_id = found
+    grouped = store.cell_runs(experiment_id)
+    return {run.name: cell_state(grouped.get(run.config_hash, []))[0] for run in plan.runs}
 
 
 def check_arithmetic(spec: StudySpec, plan: Plan) -> None:
@@ -110,12 +88,12 @@ def check_arithmetic(spec: StudySpec, plan: Plan) -> None:
         marker = read_marker(states.folder, run.config_hash) if states else None
         if marker is not None:
             continued.add(marker.run_id)
+    store, experiment_id = found
     other = sorted(
-        r.info.run_name
-        for runs in cell_runs(*found).values()
+        r.name
+        for runs in store.cell_runs(experiment_id).values()
         for r in runs
-        if (r.info.status == "FINISHED" or r.info.run_id in continued)
-        and run_arithmetic_mode(r) != spec.arithmetic
+        if (r.finished or r.run_id in continued) and run_arithmetic_mode(r) != spec.arithmetic
     )
     if other:
         shown = ", ".join(other[:3]) + (f" and {len(other) - 3} more" if len(other) > 3 else "")
@@ -176,14 +154,14 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
         executor.prepare,
     ) as session:
         store, experiment_id = session.store, session.experiment_id
-        grouped = cell_runs(store, experiment_id)
-        by_name: dict[str, list[Run]] = {}
+        grouped = store.cell_runs(experiment_id)
+        by_name: dict[str, list[RunRecord]] = {}
         for runs in grouped.values():
             for r in runs:
-                by_name.setdefault(r.info.run_name, []).append(r)
+                by_name.setdefault(r.name, []).append(r)
         todo = []
         for run in plan.runs:
-            if cell_status(grouped.get(run.config_hash, [])) == "FINISHED":
+            if cell_state(grouped.get(run.config_hash, []))[0] == "FINISHED":
                 result.skipped.append(run.name)
                 continue
             # Unfinished attempts at this cell (FAILED, KILLED, or RUNNING left by a killed
@@ -193,8 +171,8 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
             marker = read_marker(states.folder, run.config_hash) if states else None
             keep = marker.run_id if marker is not None else None
             for stale in by_name.get(run.name, []):
-                if stale.info.status != "FINISHED" and stale.info.run_id != keep:
-                    store.delete(stale.info.run_id)
+                if not stale.finished and stale.run_id != keep:
+                    store.delete(stale.run_id)
             todo.append(run)
         result.outcomes = executor.run(todo, session.context(states, spec.system_metrics), events)
         session.status = "FAILED" if result.failed else "FINISHED"
@@ -203,7 +181,7 @@ def run_study(spec: StudySpec, plan: Plan, executor: Executor, events: EventSink
 
 def _end_running_cells(session: Session) -> None:
     """An interrupted study: no cell of this session stays RUNNING."""
-    for runs in cell_runs(session.store, session.experiment_id).values():
+    for runs in session.store.cell_runs(session.experiment_id).values():
         for r in runs:
-            if r.info.status == "RUNNING":
-                session.store.terminate(r.info.run_id, "KILLED")
+            if r.status == "RUNNING":
+                session.store.terminate(r.run_id, "KILLED")

@@ -19,16 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gppo.errors import UsageError
-from gppo.study.provenance import git_provenance
 from gppo.study.states import StatePolicy
-from gppo.study.tracking import Store
+from gppo.tracking.provenance import git_provenance
+from gppo.tracking.store import Store
 
 
 @dataclass(frozen=True)
 class TrackingContext:
     """Where a worker records its run: the store, the experiment, the session's parent run,
     where (and how often) runs save their resumable training state (``None``: they do not), and
-    whether runs record their system metrics (:mod:`gppo.study.system_metrics`)."""
+    whether runs record their system metrics (:mod:`gppo.tracking.system_metrics`)."""
 
     uri: str
     experiment_id: str

@@ -20,47 +20,47 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
-from gppo.parent_death import die_with_parent
+from gppo.study.parent_death import die_with_parent
 
 T = TypeVar("T")
 
 _updates: Any = None  # the worker's end of the parent's event queue (set by init_worker)
 
 #: What the fork server imports once, before it forks any worker: first the module that ties
-#: the server's life to its parent's (:mod:`gppo.fork_server`), then the modules whose
-#: functions run in workers (cells, tuning trials, calibrations), and two that those import
-#: lazily on first use and that cost seconds each: torch's compiler stack (the first
-#: optimiser) and MLflow's SQL store (the first sqlite tracking store).
+#: the server's life to its parent's (:mod:`gppo.study.fork_server`), then the modules whose
+#: functions run in workers (cells, calibrations), and two that those import lazily on first
+#: use and that cost seconds each: torch's compiler stack (the first optimiser) and MLflow's SQL
+#: store (the first sqlite tracking store). A layer above adds its own (the tuner its trials').
 WORKER_MODULES = (
-    "gppo.fork_server",
+    "gppo.study.fork_server",
     "gppo.study.executors",
-    "gppo.study.tuning.runner",
     "gppo.study.estimate",
     "torch._dynamo",
     "mlflow.store.tracking.sqlalchemy_store",
 )
 
 
-def worker_context() -> multiprocessing.context.BaseContext:
+def worker_context(preload: Sequence[str] = WORKER_MODULES) -> multiprocessing.context.BaseContext:
     """The start method of every worker pool: a fork server where the platform has one.
 
     The server is a fresh process of its own (not a fork of the parent, whose threads and
     torch state a fork would copy), started on first use and kept for the parent's lifetime;
-    it imports :data:`WORKER_MODULES` once and forks each worker from that clean state. Where
+    it imports ``preload`` (:data:`WORKER_MODULES` and what the caller adds) once, when it
+    starts, and forks each worker from that clean state. Where
     there is no fork server (Windows), workers are spawned and each imports them itself.
     """
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(WORKER_MODULES))
+    context.set_forkserver_preload(list(preload))
     return context
 
 
-def start_server() -> None:
+def start_server(preload: Sequence[str] = WORKER_MODULES) -> None:
     """Start the fork server now, so that its imports (seconds of CPU) overlap with what the
     parent does before its first pool (opening the tracking store, planning). Without a fork
     server this does nothing."""
-    if worker_context().get_start_method() == "forkserver":
+    if worker_context(preload).get_start_method() == "forkserver":
         from multiprocessing import forkserver
 
         forkserver.ensure_running()
@@ -127,8 +127,10 @@ def run_in_workers(
     workers: int,
     events: Callable[[Any], None],
     on_done: Callable[[int, Future[T]], None],
+    preload: Sequence[str] = WORKER_MODULES,
 ) -> None:
-    """Run each ``(function, args)`` of ``calls`` in a pool of ``workers`` processes.
+    """Run each ``(function, args)`` of ``calls`` in a pool of ``workers`` processes, forked
+    from a server that has imported ``preload`` (if this call starts it).
 
     ``events`` hears, in this process, what the workers put on :func:`worker_queue`;
     ``on_done(index, future)`` hears each call end, in the order they end (``future.result()``
@@ -136,7 +138,7 @@ def run_in_workers(
     Returns once every call has ended and every event has been heard; on any exception
     (Ctrl-C included) the pool is interrupted and the exception propagates.
     """
-    ctx = worker_context()
+    ctx = worker_context(preload)
     updates = ctx.Queue()
     pool = ProcessPoolExecutor(
         workers, mp_context=ctx, initializer=init_worker, initargs=(updates, dict(os.environ))
