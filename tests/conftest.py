@@ -12,29 +12,10 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from study_helpers import TINY_OVERRIDES
 
 from gppo.algorithms import Budget, Progress, TrainResult, train
 from gppo.envs import EnvSpec
-
-#: Per-algorithm hyperparameter overrides small enough for a run of a few hundred steps.
-_TINY_OVERRIDES: dict[str, dict[str, Any]] = {
-    "ppo": {"rollout_steps": 64, "minibatch_size": 64, "epochs": 2, "hidden": [16, 16]},
-    "ddpg": {
-        "start_steps": 200,
-        "update_after": 100,
-        "update_every": 50,
-        "batch_size": 32,
-        "hidden": [32, 32],
-        "report_every": 100,
-    },
-    "gppo": {
-        "rollout_steps": 64,
-        "minibatch_size": 64,
-        "epochs": 2,
-        "num_inducing": 8,
-        "num_sigma_points": 4,
-    },
-}
 
 #: Parallel envs per algorithm in the tiny runs (PPO exercises the vector path, DDPG one env).
 _TINY_NUM_ENVS: dict[str, int] = {"ppo": 2, "ddpg": 1, "gppo": 2}
@@ -126,11 +107,11 @@ def tiny_overrides() -> Callable[[str], dict[str, Any]]:
     """``tiny_overrides(name)``: a fresh copy of the tiny overrides of one algorithm."""
 
     def get(name: str) -> dict[str, Any]:
-        if name not in _TINY_OVERRIDES:
+        if name not in TINY_OVERRIDES:
             pytest.fail(
                 f"no tiny overrides for the algorithm {name!r}: add them to tests/conftest.py"
             )
-        return copy.deepcopy(_TINY_OVERRIDES[name])
+        return copy.deepcopy(TINY_OVERRIDES[name])
 
     return get
 

@@ -101,3 +101,17 @@ def kill_group(proc: subprocess.Popen[bytes], sig: signal.Signals = signal.SIGKI
         os.killpg(proc.pid, sig)
         if sig == signal.SIGKILL:
             proc.wait(10)
+
+
+def session_members(sid: int) -> list[int]:
+    """The live processes of session ``sid``, from ``/proc/<pid>/stat`` (field 6)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # the process ended while we looked
+            continue
+        # After the command name: state ppid pgrp session ...; zombies need no signal.
+        if int(fields[3]) == sid and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members

@@ -9,11 +9,32 @@ The tag names come from :mod:`gppo.tracking.tags`, never spelled by hand.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from mlflow.entities import Run, ViewType
 from mlflow.tracking import MlflowClient
 
 from gppo.tracking.tags import ROLE, role_filter, tag
+
+#: Per-algorithm hyperparameter overrides small enough for a run of a few hundred steps.
+TINY_OVERRIDES: dict[str, dict[str, Any]] = {
+    "ppo": {"rollout_steps": 64, "minibatch_size": 64, "epochs": 2, "hidden": [16, 16]},
+    "ddpg": {
+        "start_steps": 200,
+        "update_after": 100,
+        "update_every": 50,
+        "batch_size": 32,
+        "hidden": [32, 32],
+        "report_every": 100,
+    },
+    "gppo": {
+        "rollout_steps": 64,
+        "minibatch_size": 64,
+        "epochs": 2,
+        "num_inducing": 8,
+        "num_sigma_points": 4,
+    },
+}
 
 #: Tiny PPO and GPPO hyperparameters for a study file's ``overrides`` (flow mappings): a cell
 #: of a few hundred Pendulum-v1 steps trains in about a second.

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
-from processes import wait_until
+from processes import session_members, wait_until
 from study_helpers import role_of, store_uri, study_runs
 from test_study_services import (
     RAY_HEAD_PORTS,
@@ -43,7 +43,6 @@ from test_study_services import (
     ray_head_command,
     ray_start_command,
     ray_started,
-    session_members,
     start_service,
     write_study,
 )

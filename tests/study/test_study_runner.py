@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from mlflow.tracking import MlflowClient
-from processes import kill_group, start_cli, wait_until
+from processes import kill_group, session_members, start_cli, wait_until
 from study_helpers import store_uri, study_runs, tag_of
 
 from gppo.checkpoint import load_checkpoint
@@ -168,24 +168,11 @@ def _running_cells(db: Path) -> int:
 WAIT_S = 60
 
 
-def _session_members(sid: int) -> list[int]:
-    """The live (not zombie) processes of session ``sid``, from ``/proc/<pid>/stat``."""
-    members = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rpartition(")")[2].split()
-        except OSError:  # the process ended while we looked
-            continue
-        if int(fields[3]) == sid and fields[0] != "Z":
-            members.append(int(stat.parent.name))
-    return members
-
-
 def _wait_until_the_runners_processes_are_gone(sid: int) -> None:
     """A SIGKILLed runner's workers die with it (PR_SET_PDEATHSIG), but a moment later: wait
     until no process of the runner's session is left, so none still writes to the store."""
     deadline = time.monotonic() + WAIT_S
-    while members := _session_members(sid):
+    while members := session_members(sid):
         if time.monotonic() > deadline:
             raise AssertionError(f"the runner's processes {members} still live after {WAIT_S} s")
         time.sleep(0.05)

@@ -34,7 +34,8 @@ import pytest
 import yaml
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
-from study_helpers import role_of, store_uri, tag_of
+from processes import session_members
+from study_helpers import TINY_OVERRIDES, role_of, store_uri, tag_of
 
 from gppo.algorithms import Budget, Progress
 from gppo.algorithms.registry import train_config
@@ -46,21 +47,8 @@ from gppo.study.workers import worker_context
 #: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
 pytestmark = pytest.mark.slow
 
-#: Tiny hyperparameters (as in tests/conftest.py): one run takes about a second.
-PPO_TINY: dict[str, Any] = {
-    "rollout_steps": 64,
-    "minibatch_size": 64,
-    "epochs": 2,
-    "hidden": [16, 16],
-}
-DDPG_TINY: dict[str, Any] = {
-    "start_steps": 200,
-    "update_after": 100,
-    "update_every": 50,
-    "batch_size": 32,
-    "hidden": [32, 32],
-    "report_every": 100,
-}
+#: Tiny hyperparameters: one run takes about a second.
+PPO_TINY, DDPG_TINY = TINY_OVERRIDES["ppo"], TINY_OVERRIDES["ddpg"]
 ARTIFACTS = {"config.json", "evaluation.csv", "checkpoint.pt", "run.log"}
 #: The console scripts of this interpreter's environment (the venv's ``mlflow`` and ``ray``).
 BIN = Path(sys.executable).parent
@@ -115,20 +103,6 @@ def kill_session(leader: subprocess.Popen[bytes], grace_s: float = 3.0) -> None:
             os.kill(pid, signal.SIGKILL)
     if leader.poll() is None:
         leader.wait(10)
-
-
-def session_members(sid: int) -> list[int]:
-    """The live processes of session ``sid``, from ``/proc/<pid>/stat`` (field 6)."""
-    members = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rpartition(")")[2].split()
-        except OSError:  # the process ended while we looked
-            continue
-        # After the command name: state ppid pgrp session ...; zombies need no signal.
-        if int(fields[3]) == sid and fields[0] != "Z":
-            members.append(int(stat.parent.name))
-    return members
 
 
 def log_tail(path: Path, lines: int = 40) -> str:
