@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Sequence
+from contextlib import closing
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +66,8 @@ def update_step(
     optimizers: dict[str, torch.optim.Optimizer],
     config: DDPGConfig,
 ) -> tuple[Tensor, Tensor]:
-    """One critic step (eq. 8 of the seed), then one actor step (eq. 9); returns both losses.
+    """One critic step on the mean-squared Bellman error, then one actor step on ``-Q(s, mu(s))``
+    (Spinning Up's DDPG); returns both losses.
 
     ``batch`` observations are already normalised. Gradients are written out by hand
     (``gppo.models.backprop``; checked against autograd in ``tests/test_backprop.py``): the
@@ -164,7 +166,7 @@ def train(
     schedule = _Schedule(0, config.report_every)
     losses: list[tuple[Tensor, Tensor]] = []
     parts = RunParts(modules, optimizers, generator, rng, {"buffer": buffer, "schedule": schedule})
-    try:
+    with closing(envs):
         checkpointer = start_checkpointer(("ddpg", config, env, seed), parts, run, checkpointing)
         while not budget.done(run.env_steps, run.tracker.count):
             obs = run.obs
@@ -206,8 +208,6 @@ def train(
                     metrics["loss/policy"] = float(torch.stack([p for _, p in losses]).mean())
                     losses.clear()
                 report_and_checkpoint(run, metrics, callback, agent, checkpointer, finished)
-    finally:
-        envs.close()
     return TrainResult.of_run(
         run, agent, modules, optimizers, numerics={"update_matmuls": arithmetic}
     )

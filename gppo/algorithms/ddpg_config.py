@@ -41,9 +41,8 @@ class DDPGConfig:
     learning has not been measured yet. Recorded with the run (``TrainResult.numerics``)."""
 
     def __post_init__(self) -> None:
-        for name in ("buffer_size", "batch_size", "update_every", "report_every"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"ddpg: {name} must be positive, got {getattr(self, name)}")
+        sizes = ("buffer_size", "batch_size", "update_every", "report_every")
+        checks.required_positive("ddpg", self, sizes)
         if not 0 <= self.polyak < 1:
             raise ValueError(f"ddpg: polyak must be in [0, 1), got {self.polyak}")
         checks.non_negative("ddpg", self, ("start_steps", "update_after", "exploration_noise"))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
+from contextlib import closing
 
 import numpy as np
 import torch
@@ -38,7 +39,7 @@ from gppo.algorithms.failing_stop import failing_stop
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
 from gppo.algorithms.progress import ProgressCallback
-from gppo.algorithms.reporting import report_and_checkpoint
+from gppo.algorithms.reporting import report_update
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
@@ -46,14 +47,10 @@ from gppo.algorithms.value_scale import ValueScale
 from gppo.envs.make import EnvSpec
 from gppo.errors import NumericalError
 from gppo.models.flat import flatten_tensors
-from gppo.models.gp_actor_critic import (
-    Factors,
-    GPActorCritic,
-    GPPolicy,
-    Mixture,
-    Sampling,
-)
+from gppo.models.gp_actor_critic import Factors, GPActorCritic
+from gppo.models.gp_policy import GPPolicy
 from gppo.models.matmul_precision import resolve as resolve_gradient_products
+from gppo.models.mixture import Mixture, Sampling
 
 log = logging.getLogger(__name__)
 
@@ -284,8 +281,11 @@ def train(
 ) -> TrainResult:
     """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
 
-    ``checkpointing`` saves the resumable training state on its schedule and/or resumes from
-    one (``gppo.algorithms.training_state``).
+    Each update: the layers factorised once, a rollout of ``config.rollout_steps`` per env that
+    acts with the mixture policy from those factors, GAE over it (:func:`flatten_rollout`), the
+    rollout's uncertainty and calibration (:func:`uncertainty_metrics`), then :func:`update`'s
+    KL-stopped epochs. ``checkpointing`` saves the resumable training state on its schedule
+    and/or resumes from one (``gppo.algorithms.training_state``).
     """
     device = torch.device(device)
     torch.manual_seed(seed)
@@ -330,14 +330,13 @@ def train(
 
     agent = Agent(acting, loop.normalizer, loop.scaler, device)
     parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
-    try:
+    with closing(loop.envs):
         checkpointer = start_checkpointer(("gppo", config, env, seed), parts, loop, checkpointing)
         acting.invalidate()  # parameters may have been restored
         failing = failing_stop(
             config.stop_failing_every, config.stop_failing_window, config.stop_failing_below
         )
         while not budget.done(loop.env_steps, loop.tracker.count):
-            episodes_before = len(loop.returns)
             steps = loop.rollout_length(budget, config.rollout_steps)
             t0 = time.perf_counter()
             try:
@@ -367,21 +366,8 @@ def train(
             except NumericalError as err:
                 raise NumericalError(f"GPPO diverged at env step {loop.env_steps}: {err}") from err
             acting.invalidate()  # the agent handed to callbacks must act with the new parameters
-            metrics["time/rollout_s"] = t1 - t0
-            metrics["time/update_s"] = time.perf_counter() - t1
-            metrics["sps"] = loop.sps
-            finished = budget.done(loop.env_steps, loop.tracker.count)
-            if report_and_checkpoint(
-                loop, metrics, callback, agent, checkpointer, finished, failing, episodes_before
-            ):
+            if report_update(loop, budget, metrics, t0, t1, callback, agent, checkpointer, failing):
                 break
-    finally:
-        loop.envs.close()
-    return TrainResult.of_run(
-        loop,
-        agent,
-        modules,
-        optimizers,
-        extra_state={"value_scale": value_scale.stats.state_dict()},
-        numerics={"gradient_products": model.gradient_products},
-    )
+    extra_state = {"value_scale": value_scale.stats.state_dict()}
+    numerics: dict[str, str] = {"gradient_products": model.gradient_products}
+    return TrainResult.of_run(loop, agent, modules, optimizers, extra_state, numerics)

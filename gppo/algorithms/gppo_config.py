@@ -60,7 +60,7 @@ class GPPOConfig:
     a GP keeps where it is most certain is about twice this. The authors' code also sets
     ``cholesky_jitter(1e-2)``, but that is only GPyTorch's fallback after a failed float32
     factorisation, and GPyTorch factorises ``K_zz`` in float64, so 1e-2 never applies; a 1e-2
-    here floored every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
+    here floors every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
     #: Fields added after runs had been recorded, each with the value that computes as those
     #: runs did: a run's content hash leaves a field out at that value (``hashed_config``), so
     #: the runs made before it existed are still found as finished.
@@ -141,15 +141,11 @@ class GPPOConfig:
             "num_sigma_points",
             "jitter",
         )
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"gppo: {name} must be positive, got {getattr(self, name)}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError("gppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        checks.required_positive("gppo", self, positive)
+        checks.discounts("gppo", self)
         checks.non_negative("gppo", self, ("beta", "vf_coef", "ent_coef"))
         checks.positive("gppo", self, ("clip_eps", "max_grad_norm", "adam_eps"))
-        if self.target_kl is not None and self.target_kl <= 0:
-            raise ValueError(f"gppo: target_kl must be positive or null, got {self.target_kl}")
+        checks.target_kl("gppo", self)
         checks.positive("gppo", self, ("stop_failing_every", "stop_failing_window"))
         for name in ("policy_hidden", "value_hidden"):
             widths = getattr(self, name)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import closing
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from gppo.algorithms.losses import (
 )
 from gppo.algorithms.ppo_config import PPOConfig
 from gppo.algorithms.progress import ProgressCallback
-from gppo.algorithms.reporting import report_and_checkpoint
+from gppo.algorithms.reporting import report_update
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop
 from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
@@ -158,8 +159,10 @@ def train(
 ) -> TrainResult:
     """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
 
-    ``checkpointing`` saves the resumable training state on its schedule and/or resumes from
-    one (``gppo.algorithms.training_state``).
+    Each update: a rollout of ``config.rollout_steps`` per env with the Gaussian policy, GAE
+    over it (:func:`flatten_rollout`), then :func:`update`'s KL-stopped epochs. ``checkpointing``
+    saves the resumable training state on its schedule and/or resumes from one
+    (``gppo.algorithms.training_state``).
     """
     device = torch.device(device)
     torch.manual_seed(seed)
@@ -196,13 +199,12 @@ def train(
 
     agent = Agent(policy, loop.normalizer, loop.scaler, device)
     parts = RunParts(modules, optimizers, generator, rng, {"value_scale": value_scale})
-    try:
+    with closing(loop.envs):
         checkpointer = start_checkpointer(("ppo", config, env, seed), parts, loop, checkpointing)
         failing = failing_stop(
             config.stop_failing_every, config.stop_failing_window, config.stop_failing_below
         )
         while not budget.done(loop.env_steps, loop.tracker.count):
-            episodes_before = len(loop.returns)
             steps = loop.rollout_length(budget, config.rollout_steps)
             t0 = time.perf_counter()
             with torch.no_grad():  # the parameters do not change while a rollout runs
@@ -212,20 +214,7 @@ def train(
             t1 = time.perf_counter()
             data = flatten_rollout(rollout, steps, config.gamma, config.gae_lambda, device)
             metrics = update(config, policy, value, optimizers, data, value_scale, rng)
-            metrics["time/rollout_s"] = t1 - t0
-            metrics["time/update_s"] = time.perf_counter() - t1
-            metrics["sps"] = loop.sps
-            finished = budget.done(loop.env_steps, loop.tracker.count)
-            if report_and_checkpoint(
-                loop, metrics, callback, agent, checkpointer, finished, failing, episodes_before
-            ):
+            if report_update(loop, budget, metrics, t0, t1, callback, agent, checkpointer, failing):
                 break
-    finally:
-        loop.envs.close()
-    return TrainResult.of_run(
-        loop,
-        agent,
-        modules,
-        optimizers,
-        extra_state={"value_scale": value_scale.stats.state_dict()},
-    )
+    extra_state = {"value_scale": value_scale.stats.state_dict()}
+    return TrainResult.of_run(loop, agent, modules, optimizers, extra_state)

@@ -75,16 +75,12 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         positive = ("rollout_steps", "epochs", "minibatch_size", "policy_lr", "value_lr")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"ppo: {name} must be positive, got {getattr(self, name)}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError("ppo: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        checks.required_positive("ppo", self, positive)
+        checks.discounts("ppo", self)
         if self.clip_eps <= 0:
             raise ValueError(f"ppo: clip_eps must be positive, got {self.clip_eps}")
         checks.positive("ppo", self, ("max_grad_norm", "adam_eps"))
         checks.non_negative("ppo", self, ("vf_coef", "ent_coef"))
         checks.widths("ppo", self, ("hidden",))
-        if self.target_kl is not None and self.target_kl <= 0:
-            raise ValueError(f"ppo: target_kl must be positive or null, got {self.target_kl}")
+        checks.target_kl("ppo", self)
         checks.positive("ppo", self, ("stop_failing_every", "stop_failing_window"))

@@ -19,7 +19,6 @@ log-probabilities and samples agree; the authors' code samples the latent part o
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -29,7 +28,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gppo.choices import (
-    ActionMode,
     Architecture,
     CovarianceKind,
     LinearMeanInit,
@@ -41,129 +39,40 @@ from gppo.models.dspp import (
     SigmaPointNetwork,
     log_mixture_weights,
 )
+from gppo.models.gp_policy import GPPolicy
 from gppo.models.matmul_precision import ResolvedArithmetic
+from gppo.models.mixture import (
+    AUTHORS_SAMPLING,
+    DEFAULT_SAMPLING,
+    ComponentDraw,
+    Mixture,
+    Sampling,
+    draw_components,
+    gaussian_draw,
+)
 
-#: Which mixture component a sample of ``n`` inputs draws from: one per input (ours), or one for
-#: all of them (the authors' code: one per vector-env step, shared by the envs).
-ComponentDraw = Literal["per_input", "shared"]
-_LOG_2PI = math.log(2.0 * math.pi)
+__all__ = [
+    "AUTHORS_SAMPLING",
+    "NOISE_FLOOR",
+    "ComponentDraw",
+    "Factors",
+    "GPActorCritic",
+    "GPPolicy",
+    "Mixture",
+    "Sampling",
+    "draw_components",
+    "gaussian_draw",
+]
+
 NOISE_FLOOR = 1e-4
-
-
-@dataclass
-class Mixture:
-    """A diagonal-Gaussian mixture per input: ``Q`` components over ``n`` inputs.
-
-    Attributes:
-        log_weights: ``(Q,)``.
-        mean: ``(Q, n, k)`` component means.
-        var: ``(Q, n, k)`` component variances, likelihood noise included.
-        noise: ``(k,)`` the likelihood noise variance inside ``var`` (``None``: not known, and
-            a latent-only sample cannot be drawn).
-    """
-
-    log_weights: Tensor
-    mean: Tensor
-    var: Tensor
-    noise: Tensor | None = None
-
-    def log_prob(self, y: Tensor) -> Tensor:
-        """Exact log-density of ``y: (n, k)`` (logsumexp over components): ``(n,)``."""
-        comp = -0.5 * ((y - self.mean).square() / self.var + self.var.log() + _LOG_2PI).sum(-1)
-        out: Tensor = torch.logsumexp(self.log_weights.unsqueeze(-1) + comp, dim=0)
-        return out
-
-    def moments(self) -> tuple[Tensor, Tensor]:
-        """Mixture mean and variance ``(n, k)`` each (seed, section 4)."""
-        w = self.log_weights.exp().view(-1, 1, 1)
-        mean = (w * self.mean).sum(0)
-        var = (w * ((self.mean - mean).square() + self.var)).sum(0)
-        return mean, var
-
-    def entropy_lower_bound(self) -> Tensor:
-        """A lower bound on the mixture's entropy, per input: ``(n,)``.
-
-        ``H >= -sum_i w_i log sum_j w_j N(mu_i | mu_j, Sigma_i + Sigma_j)`` (Huber et al. 2008,
-        from Jensen's inequality): deterministic and differentiable, which a Monte Carlo estimate
-        is not. For a single Gaussian it is ``k/2 (1 - log 2)`` below the exact entropy (~0.15
-        nats per action dimension); with well-separated components it approaches the exact
-        ``H(weights) + sum_q w_q H(N_q)``. ``tests/test_gppo_model.py`` checks both facts and
-        compares it with a Monte Carlo estimate.
-        """
-        diff = self.mean.unsqueeze(1) - self.mean.unsqueeze(0)  # (Q, Q, n, k)
-        var = self.var.unsqueeze(1) + self.var.unsqueeze(0)
-        log_n = -0.5 * (diff.square() / var + var.log() + _LOG_2PI).sum(-1)  # (Q, Q, n)
-        inner = torch.logsumexp(self.log_weights.view(1, -1, 1) + log_n, dim=1)  # (Q, n)
-        return -(self.log_weights.exp().unsqueeze(-1) * inner).sum(0)
-
-    def sample(
-        self,
-        generator: torch.Generator | None,
-        component: ComponentDraw = "per_input",
-        latent_only: bool = False,
-    ) -> Tensor:
-        """One draw per input ``(n, k)``: a component (one per input, or one ``shared`` by all
-        ``n``), then a Gaussian sample from it, with the likelihood noise (the mixture that
-        :meth:`log_prob` scores) or, ``latent_only``, without it (the authors' sampler)."""
-        n = self.mean.shape[1]
-        idx = draw_components(self.log_weights, n, component, generator)
-        rows = torch.arange(n, device=self.mean.device)
-        mean, var = self.mean[idx, rows], self.var[idx, rows]
-        if latent_only:
-            if self.noise is None:
-                raise ValueError("a latent-only sample needs the mixture's likelihood noise")
-            var = var - self.noise
-        return gaussian_draw(mean, var, generator)
-
-    def cdf(self, y: Tensor) -> Tensor:
-        """Mixture CDF of scalar outputs ``y: (n,)`` (``k = 1``): ``(n,)``."""
-        z = (y.unsqueeze(0) - self.mean[..., 0]) / self.var[..., 0].sqrt()
-        cdf: Tensor = (self.log_weights.exp().unsqueeze(-1) * torch.special.ndtr(z)).sum(0)
-        return cdf
-
-
-def draw_components(
-    log_weights: Tensor, n: int, component: ComponentDraw, generator: torch.Generator | None
-) -> Tensor:
-    """``(n,)`` mixture components for ``n`` inputs, from ``log_weights: (Q,)``: one draw per
-    input, or one ``shared`` by all. The only randomness of a sample before its Gaussian draw,
-    so that a sample drawn component-first (:meth:`GPActorCritic.sample_policy`) uses the
-    generator exactly as :meth:`Mixture.sample` does."""
-    if component == "shared":
-        idx = torch.multinomial(log_weights.exp(), 1, generator=generator)
-        return idx.expand(n)
-    probs = log_weights.exp().expand(n, log_weights.shape[0])
-    return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
-
-
-def gaussian_draw(mean: Tensor, var: Tensor, generator: torch.Generator | None) -> Tensor:
-    """``mean + sqrt(var) * eps`` with ``eps ~ N(0, I)`` of ``mean``'s shape."""
-    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-    return mean + var.sqrt() * eps
-
-
-@dataclass(frozen=True)
-class Sampling:
-    """How the model's mixtures are sampled when acting (rollouts, stochastic evaluation) and
-    for GAE's values: which component (:data:`ComponentDraw`) and whether the likelihood noise
-    is in the draw. The default draws from the very mixture that is scored."""
-
-    component: ComponentDraw = "per_input"
-    latent_only: bool = False
-
-    def draw(self, mixture: Mixture, generator: torch.Generator | None) -> Tensor:
-        """``(n, k)``: one sample per input of ``mixture``."""
-        return mixture.sample(generator, self.component, self.latent_only)
-
-
-#: The GPPO authors' sampler, in their rollouts and their evaluation alike: one component per
-#: call, shared by all its inputs (the parallel envs of a vector step), latent variance only.
-AUTHORS_SAMPLING = Sampling("shared", latent_only=True)
+#: Which output of the model: the action distribution or the value distribution.
+Side = Literal["policy", "value"]
 
 
 @dataclass
 class Factors:
-    """Per-forward factorisations of every layer (see :class:`gppo.models.dspp.LayerFactors`)."""
+    """Per-forward factorisations of every layer
+    (:class:`~gppo.models.layer_factors.LayerFactors`), by network."""
 
     policy: list[LayerFactors]
     value: list[LayerFactors]
@@ -211,7 +120,7 @@ class GPActorCritic(nn.Module):
         num_inducing: ``M``; num_sigma_points: ``Q``.
         covariance: ``mean_field`` or ``full`` variational covariance.
         jitter: Cholesky jitter (GPyTorch's jitter_val).
-        linear_mean_init: hidden layers' mean init (``gppo.models.dspp.LinearMeanInit``).
+        linear_mean_init: hidden layers' mean init (``gppo.choices.LinearMeanInit``).
         policy_likelihood: the policy's noise model (:data:`PolicyLikelihood`).
         sampling: how acting samples the mixtures (:class:`Sampling`).
     """
@@ -229,7 +138,7 @@ class GPActorCritic(nn.Module):
         jitter: float,
         linear_mean_init: LinearMeanInit = "scaled",
         policy_likelihood: PolicyLikelihood = "per_dimension",
-        sampling: Sampling = Sampling(),
+        sampling: Sampling = DEFAULT_SAMPLING,
     ) -> None:
         super().__init__()
         self.architecture, self.act_dim, self.sampling = architecture, act_dim, sampling
@@ -343,27 +252,27 @@ class GPActorCritic(nn.Module):
 
     def policy(self, f: Factors, obs: Tensor) -> Mixture:
         """The action distribution for ``obs: (n, obs_dim)``: components ``(Q, n, A)``."""
-        if self.architecture == "separate":
-            mean, var = self.policy_net(f.policy, obs)
-            log_w = log_mixture_weights(self.raw_policy_weights)
-        else:
-            h_mean, h_var = self._trunk(f, obs)
-            mean, var = self.policy_head.forward_from(f.policy, h_mean, h_var, 0)
-            log_w = log_mixture_weights(self.raw_weights)
-        noise = self.policy_noise
-        return Mixture(log_w, mean, var + noise, noise)
+        return self._output("policy", f, obs)
 
     def value(self, f: Factors, obs: Tensor) -> Mixture:
         """The predictive value distribution (normalised units): components ``(Q, n, 1)``."""
+        return self._output("value", f, obs)
+
+    def _output(self, side: Side, f: Factors, obs: Tensor) -> Mixture:
+        """:meth:`policy` or :meth:`value`: ``side``'s network (or the trunk and ``side``'s
+        head) on ``obs: (n, obs_dim)``, its mixture weights and its likelihood noise."""
+        factors = f.policy if side == "policy" else f.value
         if self.architecture == "separate":
-            mean, var = self.value_net(f.value, obs)
-            log_w = log_mixture_weights(self.raw_value_weights)
+            net = self.policy_net if side == "policy" else self.value_net
+            mean, var = net(factors, obs)
+            raw = self.raw_policy_weights if side == "policy" else self.raw_value_weights
+            log_w = log_mixture_weights(raw)
         else:
             h_mean, h_var = self._trunk(f, obs)
-            mean, var = self.value_head.forward_from(f.value, h_mean, h_var, 0)
+            head = self.policy_head if side == "policy" else self.value_head
+            mean, var = head.forward_from(factors, h_mean, h_var, 0)
             log_w = log_mixture_weights(self.raw_weights)
-        noise = self.value_noise
-        return Mixture(log_w, mean, var + noise, noise)
+        return _noisy(log_w, mean, var, self.policy_noise if side == "policy" else self.value_noise)
 
     def policy_mean(self, f: Factors, obs: Tensor) -> Tensor:
         """The action mixture's mean ``(n, A)``: :meth:`policy`'s ``moments()[0]`` without the
@@ -410,44 +319,10 @@ class GPActorCritic(nn.Module):
         p_mean, p_var = self.policy_head.forward_from(f.policy, h_mean, h_var, 0)
         v_mean, v_var = self.value_head.forward_from(f.value, h_mean, h_var, 0)
         p_noise, v_noise = self.policy_noise, self.value_noise
-        return (
-            Mixture(log_w, p_mean, p_var + p_noise, p_noise),
-            Mixture(log_w, v_mean, v_var + v_noise, v_noise),
-        )
+        return _noisy(log_w, p_mean, p_var, p_noise), _noisy(log_w, v_mean, v_var, v_noise)
 
 
-class GPPolicy(nn.Module):
-    """The acting side of a :class:`GPActorCritic`, for :class:`gppo.agent.Agent`.
-
-    Caches the factorisations while the parameters are unchanged, so evaluation steps cost a
-    few small matrix products. Unchanged means: :meth:`invalidate` was not called and no
-    parameter's version counter moved. The training loop must call :meth:`invalidate` after
-    each update: parameters stored as views of one flat tensor (``gppo.models.flat``) are
-    updated through that tensor, and their own version counters do not move.
-    """
-
-    def __init__(self, model: GPActorCritic) -> None:
-        super().__init__()
-        self.model = model
-        self._generation = 0
-        self._cache: tuple[tuple[int, int], Factors] | None = None
-
-    def invalidate(self) -> None:
-        """Forget the cached factorisations (the parameters have changed)."""
-        self._generation += 1
-
-    def factors(self) -> Factors:
-        key = (self._generation, sum(p._version for p in self.model.parameters()))
-        if self._cache is None or self._cache[0] != key:
-            with torch.no_grad():
-                self._cache = (key, self.model.factorise())
-        return self._cache[1]
-
-    @torch.no_grad()
-    def act(self, obs: Tensor, mode: ActionMode, generator: torch.Generator | None) -> Tensor:
-        """Canonical actions ``(n, A)``: the mixture mean, a sample as the model samples in
-        training, or a sample by the authors' sampler (:data:`AUTHORS_SAMPLING`)."""
-        if mode == "mean":
-            return self.model.policy_mean(self.factors(), obs)
-        sampling = AUTHORS_SAMPLING if mode == "authors" else self.model.sampling
-        return self.model.sample_policy(self.factors(), obs, sampling, generator)
+def _noisy(log_weights: Tensor, mean: Tensor, var: Tensor, noise: Tensor) -> Mixture:
+    """The mixture of latent components ``mean, var: (Q, n, k)`` with the likelihood noise
+    ``noise: (k,)`` added to each component's variance."""
+    return Mixture(log_weights, mean, var + noise, noise)

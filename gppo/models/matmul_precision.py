@@ -5,10 +5,10 @@ DDPG's update (``DDPGConfig.update_matmuls``: its 256x256 MLPs at batch 256 are 
 throughout). PPO's 64x64 networks at minibatch 64 are too small for the units to matter.
 
 A DSPP layer's backward has two products of the size of its forward's largest one (``(M, Q n) x
-(Q n, M + 1)`` and ``(Q n, M + 1) x (M + 1, M)``, see :class:`gppo.models.dspp.KernelMarginals`).
-On a CPU
-with bfloat16 matrix units (Intel AMX, or AVX-512 BF16), oneDNN computes float32 products from
-bfloat16-rounded inputs with float32 accumulation when PyTorch's float32 matmul precision is
+(Q n, M + 1)`` and ``(Q n, M + 1) x (M + 1, M)``, see
+:class:`gppo.models.kernel_marginals.KernelMarginals`). On a CPU with bfloat16 matrix units
+(Intel AMX, or AVX-512 BF16), oneDNN computes float32 products from bfloat16-rounded inputs
+with float32 accumulation when PyTorch's float32 matmul precision is
 ``"medium"``: about 3.5x faster for those products here (docs/design.md). Rounding the inputs
 costs accuracy, so it is used only where measured harmless:
 
