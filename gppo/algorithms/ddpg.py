@@ -70,7 +70,7 @@ def update_step(
     (Spinning Up's DDPG); returns both losses.
 
     ``batch`` observations are already normalised. Gradients are written out by hand
-    (``gppo.models.backprop``; checked against autograd in ``tests/test_backprop.py``): the
+    (``gppo.models.backprop``; checked against autograd in ``tests/engine/test_backprop.py``): the
     critic's loss ``mean((Q(s, a) - y)^2)`` has ``dL/dQ = 2 (Q - y) / B``; the actor's loss
     ``-mean(Q(s, mu(s)))`` reaches the actor through the critic's gradient with respect to its
     action input and through tanh, and needs no critic weight gradients.

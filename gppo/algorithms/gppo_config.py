@@ -60,7 +60,7 @@ class GPPOConfig:
     a GP keeps where it is most certain is about twice this. The authors' code also sets
     ``cholesky_jitter(1e-2)``, but that is only GPyTorch's fallback after a failed float32
     factorisation, and GPyTorch factorises ``K_zz`` in float64, so 1e-2 never applies; a 1e-2
-    here floors every GP's variance at ~0.02 (``tests/test_gppo_model.py``)."""
+    here floors every GP's variance at ~0.02 (``tests/engine/test_gppo_model.py``)."""
     #: Fields added after runs had been recorded, each with the value that computes as those
     #: runs did: a run's content hash leaves a field out at that value (``hashed_config``), so
     #: the runs made before it existed are still found as finished.

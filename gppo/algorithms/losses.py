@@ -103,7 +103,7 @@ def policy_terms_and_grads(
     """The clipped surrogate minus ``ent_coef * H`` and its exact gradient, by hand.
 
     The same loss as :func:`clipped_surrogate` plus the Gaussian entropy bonus; the gradients
-    are written into the policy parameters' ``.grad`` (``tests/test_backprop.py`` checks them
+    are written into the policy parameters' ``.grad`` (``tests/engine/test_backprop.py`` checks them
     against autograd). With ``log p = -0.5 * sum(z^2) - sum(log_std) - const`` and
     ``z = (a - mu) / std``: ``d log p / d mu = z / std`` and ``d log p / d log_std = z^2 - 1``.
     The clipped term passes gradient ``-r * A / B`` to ``log p`` exactly where the unclipped

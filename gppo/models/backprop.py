@@ -5,7 +5,7 @@ autograd adds a graph node, a saved tensor and an engine dispatch for every op (
 ~0.9 ms of a ~1.3 ms PPO minibatch step went to forward+backward). The gradient of an MLP is
 short to write down: for layer ``l`` with input ``h`` and output gradient ``d``,
 ``dW = d^T h``, ``db = sum(d)``, and the gradient passed down is ``(d W) * act'(h)``.
-``tests/test_backprop.py`` checks these against autograd.
+``tests/engine/test_backprop.py`` checks these against autograd.
 
 The functions work on the ``nn.Sequential`` built by :func:`gppo.models.mlp.mlp` (alternating
 ``Linear`` and activation modules, no activation after the last ``Linear``).

@@ -42,9 +42,9 @@ class KernelMarginals(torch.autograd.Function):
     ``W = L^-T (S - I) L^-1``, would save a product, since ``k W`` is also the kernel's
     gradient; but it evaluates a sum of terms of order ``1 / jitter`` that cancel to order one:
     with long lengthscales and the default jitter its float32 variance is off by 1e-2
-    (measured), against 1e-5 here. ``tests/test_matmul_precision.py`` holds the float32 path to
-    float64 there.) ``tests/test_dspp.py`` checks the result against GPyTorch,
-    ``tests/test_gppo_model.py`` against autograd.
+    (measured), against 1e-5 here. ``tests/engine/test_matmul_precision.py`` holds the float32 path
+    to float64 there.) ``tests/engine/test_dspp.py`` checks the result against GPyTorch,
+    ``tests/engine/test_gppo_model.py`` against autograd.
 
     Inputs: ``x_aug (D, N, d + 2)``, ``z_aug (D, d + 2, M)``, ``l_inv_t_alpha (D, M, M + 1)``
     and ``c (D, M, 1)`` (``LayerFactors.var_weights``); ``bf16_gradients`` rounds the

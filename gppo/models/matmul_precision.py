@@ -16,8 +16,9 @@ costs accuracy, so it is used only where measured harmless:
   points a layer's variance is a difference of nearly equal terms, and bfloat16 inputs there
   gave relative errors of order one);
 - in the two backward products only, where it moves every parameter's gradient by at most
-  ``1e-2`` of its norm, typically ``1e-3`` (float64 reference, ``tests/test_matmul_precision.py``):
-  far below the minibatch noise that Adam already averages.
+  ``1e-2`` of its norm, typically ``1e-3`` (float64 reference,
+  ``tests/engine/test_matmul_precision.py``): far below the minibatch noise that Adam already
+  averages.
 
 DDPG's MLPs have no such cancellation; there the whole update (forward and backward, not the
 acting) may use bfloat16 inputs. Its weight gradients move by up to ~8% of their norm (the test

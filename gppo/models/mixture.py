@@ -58,7 +58,7 @@ class Mixture:
         from Jensen's inequality): deterministic and differentiable, which a Monte Carlo estimate
         is not. For a single Gaussian it is ``k/2 (1 - log 2)`` below the exact entropy (~0.15
         nats per action dimension); with well-separated components it approaches the exact
-        ``H(weights) + sum_q w_q H(N_q)``. ``tests/test_gppo_model.py`` checks both facts and
+        ``H(weights) + sum_q w_q H(N_q)``. ``tests/engine/test_gppo_model.py`` checks both facts and
         compares it with a Monte Carlo estimate.
         """
         diff = self.mean.unsqueeze(1) - self.mean.unsqueeze(0)  # (Q, Q, n, k)

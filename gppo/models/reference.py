@@ -1,12 +1,13 @@
 """GPyTorch's stock DSPP, built with the parameters of one of our models.
 
 This is the reference that our marginal-only DSPP (``gppo.models.dspp``) must equal: the
-equivalence test (``tests/test_dspp.py``) and the speed benchmark (``benchmarks/gppo_speed.py``)
-build it from a :class:`~gppo.models.gp_actor_critic.GPActorCritic` (``separate``:
-:class:`ReferenceActorCritic`; ``shared_trunk``: :class:`ReferenceSharedTrunk`), copy every
-parameter, and compare. :class:`AuthorsReference` is GPPO's whole objective assembled as the
-GPPO authors' code assembles it (``tests/test_authors_equivalence.py`` holds ``preset:
-authors`` to it). Nothing in training uses it.
+equivalence test (``tests/engine/test_dspp.py``) and the speed benchmark
+(``benchmarks/gppo_speed.py``) build it from a
+:class:`~gppo.models.gp_actor_critic.GPActorCritic` (``separate``: :class:`ReferenceActorCritic`;
+``shared_trunk``: :class:`ReferenceSharedTrunk`), copy every parameter, and compare.
+:class:`AuthorsReference` is GPPO's whole objective assembled as the GPPO authors' code assembles
+it (``tests/engine/test_authors_equivalence.py`` holds ``preset: authors`` to it). Nothing in
+training uses it.
 """
 
 from __future__ import annotations

@@ -4,8 +4,8 @@ Each GP reads ``d``-dimensional inputs through ``M`` learned inducing inputs, an
 with an output scale (``gppo.models.rbf_kernel``), a linear (hidden layers) or constant (output
 layers) mean, and a whitened variational distribution ``q(u) = N(m, S)`` (mean-field
 ``S = diag(s^2)`` or full ``S = C C^T``). The parameters and their constraints (softplus) are
-those of GPyTorch's ``DSPPLayer`` with ``VariationalStrategy``, so that ``tests/test_dspp.py``
-can copy them into GPyTorch and compare.
+those of GPyTorch's ``DSPPLayer`` with ``VariationalStrategy``, so that
+``tests/engine/test_dspp.py`` can copy them into GPyTorch and compare.
 
 :meth:`SigmaPointLayer.factorise` factorises ``K_zz + jitter I`` once per forward
 (:class:`~gppo.models.layer_factors.LayerFactors`); :meth:`SigmaPointLayer.marginals` then

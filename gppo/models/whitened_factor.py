@@ -22,8 +22,8 @@ class WhitenedFactor(torch.autograd.Function):
 
     (symmetrised, as ``K`` is): three ``M x M`` products, where autograd through ``cholesky``
     and ``solve_triangular`` makes several triangular solves and masks, and one node for the
-    factor and the whitened mean together. ``tests/test_gppo_model.py`` checks it against that
-    autograd path in float64 and by central differences.
+    factor and the whitened mean together. ``tests/engine/test_gppo_model.py`` checks it against
+    that autograd path in float64 and by central differences.
 
     Inputs: ``k (D, M, M)``, ``chol (D, M, M)`` (no gradient) and ``m (D, M)``. Output:
     ``(D, M, M + 1)``, ``LayerFactors.l_inv_t_alpha``.
