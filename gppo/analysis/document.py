@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gppo.analysis.figures import FigureFile
-from gppo.analysis.tables import Table, to_html, to_markdown
+from gppo.analysis.table_formats import to_html, to_markdown
+from gppo.analysis.tables import Table
 
 
 @dataclass(frozen=True)

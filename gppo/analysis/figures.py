@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,6 +94,29 @@ def _band(
     ax.fill_between(x, frame["low"], frame["high"], color=colour, alpha=0.2, linewidth=0)
 
 
+#: ``draw(ax, rows, colour, algorithm)``: one algorithm's rows of a panel drawn on it.
+Draw = Callable[[Axes, pd.DataFrame, Any, str], None]
+#: ``finish(ax, task, rows)``: what a task's panel adds after its algorithms' rows (lines, axis
+#: labels).
+Finish = Callable[[Axes, str, pd.DataFrame], None]
+
+
+def _task_panels(rows: pd.DataFrame, colours: dict[str, Any], draw: Draw, finish: Finish) -> Figure:
+    """A panel per task label of ``rows`` (in their order), titled with it: each algorithm's
+    rows of the task drawn by ``draw`` in its colour, then ``finish``; one legend below, the
+    algorithms in the order of ``colours``."""
+    labels = list(dict.fromkeys(rows["label"]))
+    fig, axes = _grid(len(labels))
+    for ax, task in zip(axes, labels, strict=True):
+        mine = rows[rows["label"] == task]
+        for algorithm, group in mine.groupby("algorithm", sort=False):
+            draw(ax, group, colours[str(algorithm)], str(algorithm))
+        finish(ax, task, mine)
+        ax.set_title(task, fontsize="medium")
+    _legend(fig, axes, list(colours))
+    return fig
+
+
 def learning_curves(
     curves: pd.DataFrame,
     colours: dict[str, Any],
@@ -106,12 +129,11 @@ def learning_curves(
     returns = curves[curves["metric"] == TRAIN_RETURN]
     if returns.empty:
         return None
-    labels = list(dict.fromkeys(returns["label"]))
-    fig, axes = _grid(len(labels))
-    for ax, task in zip(axes, labels, strict=True):
-        mine = returns[returns["label"] == task]
-        for algorithm, group in mine.groupby("algorithm", sort=False):
-            _band(ax, group["x"], group, colours[str(algorithm)], str(algorithm))
+
+    def draw(ax: Axes, group: pd.DataFrame, colour: Any, algorithm: str) -> None:
+        _band(ax, group["x"], group, colour, algorithm)
+
+    def finish(ax: Axes, task: str, mine: pd.DataFrame) -> None:
         for i, (algorithm, value) in enumerate((published or {}).get(task, {}).items()):
             style = ("--", ":")[i % 2]
             ax.axhline(value, color="black", linestyle=style, linewidth=1.0)
@@ -122,11 +144,10 @@ def learning_curves(
                 fontsize="x-small",
                 va="bottom",
             )
-        ax.set_title(task, fontsize="medium")
         ax.set_xlabel(str(mine["axis"].iloc[0]))
         ax.set_ylabel("training return (IQM)")
-    _legend(fig, axes, list(colours))
-    return fig
+
+    return _task_panels(returns, colours, draw, finish)
 
 
 def interval_estimates(aggregate: pd.DataFrame, colours: dict[str, Any]) -> Figure | None:
@@ -195,26 +216,24 @@ def robustness(robust: pd.DataFrame, colours: dict[str, Any]) -> Figure | None:
     rows = robust[np.isfinite(robust["gravity_scale"].to_numpy(float)) & (robust["runs"] > 0)]
     if rows["gravity_scale"].nunique() < 2:
         return None
-    labels = list(dict.fromkeys(rows["label"]))
-    fig, axes = _grid(len(labels))
-    for ax, task in zip(axes, labels, strict=True):
-        mine = rows[rows["label"] == task]
-        for algorithm, group in mine.groupby("algorithm", sort=False):
-            group = group.sort_values("gravity_scale")
-            _band(
-                ax,
-                group["gravity_scale"],
-                group.rename(columns={"iqm": "point"}),
-                colours[str(algorithm)],
-                str(algorithm),
-                marker="o",
-            )
+
+    def draw(ax: Axes, group: pd.DataFrame, colour: Any, algorithm: str) -> None:
+        group = group.sort_values("gravity_scale")
+        _band(
+            ax,
+            group["gravity_scale"],
+            group.rename(columns={"iqm": "point"}),
+            colour,
+            algorithm,
+            marker="o",
+        )
+
+    def finish(ax: Axes, task: str, mine: pd.DataFrame) -> None:
         ax.axvline(1.0, color="grey", linestyle=":", linewidth=1)
-        ax.set_title(task, fontsize="medium")
         ax.set_xlabel("gravity scale (1 = nominal)")
         ax.set_ylabel("final return (IQM)")
-    _legend(fig, axes, list(colours))
-    return fig
+
+    return _task_panels(rows, colours, draw, finish)
 
 
 def gppo_uncertainty(curves: pd.DataFrame) -> Figure | None:

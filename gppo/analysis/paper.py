@@ -1,4 +1,5 @@
-"""Published results to set beside a study's own: the GPPO paper's tables.
+"""Published results to set beside a study's own: the GPPO paper's tables, our cells beside
+them, what that comparison says and the report's section on it.
 
 Cardenas-Cartagena and van der Lende, "Deep Gaussian Process Proximal Policy Optimization",
 arXiv 2511.18214 (Nov 2025): Walker2d-v5 for 10,000 episodes and Humanoid-v5 for 15,000, 3 seeds;
@@ -16,8 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from gppo.analysis.document import Section
+from gppo.analysis.formatting import EMPTY, interval, plus_minus
 from gppo.analysis.settings import Settings
-from gppo.analysis.tables import EMPTY, Table, interval, plus_minus
+from gppo.analysis.tables import Table
 
 
 @dataclass(frozen=True)
@@ -81,11 +84,15 @@ def _ours(frame: pd.DataFrame, cell: PublishedCell) -> pd.Series | None:
     return None if rows.empty else rows.iloc[0]
 
 
-def _triple(row: pd.Series | None, name: str) -> tuple[float, float, float]:
-    """``(point, low, high)`` of an estimate in a row of the final table, NaN without a row."""
+def triple(
+    row: pd.Series | None, point: str, bounds: str | None = None
+) -> tuple[float, float, float]:
+    """``(point, low, high)`` of an estimate in a row: the columns ``point``, ``{bounds}low``
+    and ``{bounds}high`` (``bounds`` default ``{point}_``); NaN without a row."""
     if row is None:
         return (float("nan"),) * 3
-    return float(row[name]), float(row[f"{name}_low"]), float(row[f"{name}_high"])
+    prefix = f"{point}_" if bounds is None else bounds
+    return float(row[point]), float(row[f"{prefix}low"]), float(row[f"{prefix}high"])
 
 
 def comparison_table(
@@ -109,8 +116,8 @@ def comparison_table(
     for cell in reference.cells:
         ours, ev = _ours(final, cell), _ours(evaluation, cell)
         runs = int(ours["runs"]) if ours is not None else 0
-        tail = _triple(ours, "tail_iqm")
-        iqm = _triple(ours, "iqm")
+        tail = triple(ours, "tail_iqm")
+        iqm = triple(ours, "iqm")
         ev_mean = float(ev["mean"]) if ev is not None else nan
         ev_std = float(ev["std"]) if ev is not None else nan
         budget = budgets.get(cell.env, "")
@@ -179,12 +186,14 @@ def order(a: tuple[float, float, float], b: tuple[float, float, float]) -> str:
     return "overlap"
 
 
-_VERDICT = {
-    ("ahead", "ahead"): "the paper's order holds",
-    ("ahead", "behind"): "the paper's order is reversed",
-    ("behind", "behind"): "the paper's order holds",
-    ("behind", "ahead"): "the paper's order is reversed",
-}
+def verdict(published: str, ours: str) -> str:
+    """Whether the published :func:`order` of two estimates ``holds`` in ours (both apart the
+    same way), ``is reversed`` (both apart, the other way) or ``is not resolved`` (either an
+    overlap or missing)."""
+    apart = ("ahead", "behind")
+    if published not in apart or ours not in apart:
+        return "is not resolved"
+    return "holds" if published == ours else "is reversed"
 
 
 def _phrase(name: str, other: str, relation: str) -> str:
@@ -214,23 +223,62 @@ def findings(data: pd.DataFrame, first: str = "gppo", second: str = "ppo") -> li
         if first not in rows.index or second not in rows.index:
             continue
         a, b = rows.loc[first], rows.loc[second]
-        theirs = order(_triple(a, "paper_iqm"), _triple(b, "paper_iqm"))
+        theirs = order(triple(a, "paper_iqm"), triple(b, "paper_iqm"))
         parts = [
             f"{env}: the paper has {_phrase(name_a, name_b, theirs)} (final IQM "
-            f"{shown(_triple(a, 'paper_iqm'))} vs {shown(_triple(b, 'paper_iqm'))})"
+            f"{shown(triple(a, 'paper_iqm'))} vs {shown(triple(b, 'paper_iqm'))})"
         ]
         for label, prefix in (
             ("final evaluation", "our_eval_iqm"),
             ("end of training", "our_tail_iqm"),
         ):
-            ours = order(_triple(a, prefix), _triple(b, prefix))
+            ours = order(triple(a, prefix), triple(b, prefix))
             if ours == "none":
                 parts.append(f"ours, {label}: no runs of both")
                 continue
-            verdict = _VERDICT.get((theirs, ours), "the paper's order is not resolved")
             parts.append(
-                f"ours, {label}: {_phrase(name_a, name_b, ours)} ({shown(_triple(a, prefix))} "
-                f"vs {shown(_triple(b, prefix))}), {verdict}"
+                f"ours, {label}: {_phrase(name_a, name_b, ours)} ({shown(triple(a, prefix))} "
+                f"vs {shown(triple(b, prefix))}), the paper's order {verdict(theirs, ours)}"
             )
         out.append("; ".join(parts) + ".")
     return out
+
+
+def comparison_section(
+    reference: Reference, table: Table | None, episodes: int, settings: Settings
+) -> Section:
+    """The published values beside ours (``table``: :func:`comparison_table`, or None without
+    one), what differs, and what the numbers say (:func:`findings`); ``episodes``: the episodes
+    of each run's final evaluation."""
+    said = tuple(findings(table.data)) if table is not None else ()
+    return Section(
+        "Beside the paper",
+        (
+            f"The published values of {reference.citation} beside ours for the same cells "
+            "(our runs of that algorithm and environment trained under nominal dynamics).",
+            "The protocols differ, so read the columns as context, not as a replication. The "
+            "paper's final IQM is over training returns at the end of training, 3 seeds, with a "
+            f"CI from {reference.bootstrap_reps} bootstrap resamples. Beside it are two of ours: "
+            "the IQM over seeds of each run's mean return of the training episodes in the last "
+            f"{settings.tail_fraction:.0%} of its budget (the nearest to theirs), and the IQM of "
+            "the final evaluation "
+            f"({episodes} episodes), both with {settings.reps:,}-resample CIs. Their evaluation "
+            "reports the mean ± std of 100 episodes (our sources do not say of which seeds or "
+            "checkpoint); ours pools all final-evaluation episodes of all seeds. Budgets and "
+            "seed counts are in the table. Our GPPO also differs from the authors' code on "
+            "purpose: a mixture component drawn per env and per step (theirs: one per step, "
+            "shared by all envs), actions sampled with the likelihood noise that their "
+            "log-probabilities include, each layer's KL counted once, and time-limit truncation "
+            "bootstrapped rather than treated as termination.",
+            *(
+                (
+                    "What the numbers say, environment by environment (an estimate is ahead of "
+                    "another only where their intervals do not overlap):",
+                )
+                if said
+                else ()
+            ),
+        ),
+        (table,) if table is not None else (),
+        items=said,
+    )

@@ -28,17 +28,17 @@ import pandas as pd
 
 from gppo.analysis import stats
 from gppo.analysis.document import Section
+from gppo.analysis.formatting import EMPTY, interval, number, plus_minus
 from gppo.analysis.frames import StudyFrames
-from gppo.analysis.paper import Reference, order
+from gppo.analysis.paper import Reference, order, triple, verdict
 from gppo.analysis.paper_statistic import at_episode, common_episode
 from gppo.analysis.settings import Settings
-from gppo.analysis.tables import EMPTY, Table, interval, number, plus_minus
+from gppo.analysis.tables import Table
+from gppo.analysis.wording import MODE_NAMES
 
 #: The dynamics a final evaluation is compared at: the paper's training gravity and the
 #: Moon's, its authors' evaluation default.
 GRAVITIES = ("nominal", "gravity=moon")
-#: How each action mode is named in a column.
-MODE_NAMES = {"mean": "mean action", "sampled": "sampled", "authors": "authors' sampler"}
 #: The protocol of an entry without a preset.
 OURS = "ours"
 
@@ -178,16 +178,10 @@ def frames_entries(frames: StudyFrames) -> dict[str, tuple[str, str]]:
     return {row: frames.entries.get(row, (row, OURS)) for row in frames.algorithms}
 
 
-def _triple(row: pd.Series, prefix: str) -> tuple[float, float, float]:
-    return float(row[f"{prefix}iqm"]), float(row[f"{prefix}low"]), float(row[f"{prefix}high"])
-
-
-_VERDICT = {
-    ("ahead", "ahead"): "holds",
-    ("behind", "behind"): "holds",
-    ("ahead", "behind"): "is reversed",
-    ("behind", "ahead"): "is reversed",
-}
+def _estimate(row: pd.Series, prefix: str) -> tuple[float, float, float]:
+    """``(point, low, high)`` of the IQM of one measure (columns ``{prefix}iqm``, ``low``,
+    ``high``) in a row of :func:`protocol_data`."""
+    return triple(row, f"{prefix}iqm", prefix)
 
 
 def protocol_findings(data: pd.DataFrame, frames: StudyFrames) -> list[str]:
@@ -200,7 +194,7 @@ def protocol_findings(data: pd.DataFrame, frames: StudyFrames) -> list[str]:
         if not {"gppo", "ppo"} <= set(published.index):
             continue
         theirs = order(
-            _triple(published.loc["gppo"], "train_"), _triple(published.loc["ppo"], "train_")
+            _estimate(published.loc["gppo"], "train_"), _estimate(published.loc["ppo"], "train_")
         )
         shown = {"ahead": "ahead of", "behind": "behind", "overlap": "level with"}[theirs]
         for protocol in dict.fromkeys(here["protocol"]):
@@ -216,15 +210,15 @@ def protocol_findings(data: pd.DataFrame, frames: StudyFrames) -> list[str]:
                     for m, p in measures(frames)
                 ),
             ):
-                ours = order(_triple(a, prefix), _triple(b, prefix))
+                ours = order(_estimate(a, prefix), _estimate(b, prefix))
                 if ours == "none":
                     parts.append(f"{name}: no runs of both")
                     continue
-                verdict = _VERDICT.get((theirs, ours), "is not resolved")
                 relation = {"ahead": "ahead", "behind": "behind", "overlap": "overlapping"}[ours]
                 parts.append(
-                    f"{name}: GPPO {relation} ({interval(*_triple(a, prefix), 0, 0)} vs "
-                    f"{interval(*_triple(b, prefix), 0, 0)}), the published order {verdict}"
+                    f"{name}: GPPO {relation} ({interval(*_estimate(a, prefix), 0, 0)} vs "
+                    f"{interval(*_estimate(b, prefix), 0, 0)}), the published order "
+                    f"{verdict(theirs, ours)}"
                 )
             out.append(
                 f"{env}, {protocol} protocol (the paper has GPPO {shown} PPO): "

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gppo.analysis import figures, paper, protocols, seeds_needed, summary, tables
+from gppo.analysis import figures, paper, protocols, seeds_needed, summary, table_formats, tables
 from gppo.analysis.behaviour import still_runs
 from gppo.analysis.document import html_document, markdown
 from gppo.analysis.frames import StudyFrames
@@ -282,13 +282,13 @@ def _write(frames: StudyFrames, folder: Path, options: ReportOptions, say: Stage
     (folder / "tables").mkdir()
     for table in made.values():
         for ext, render in (
-            ("md", tables.to_markdown),
-            ("tex", tables.to_latex),
-            ("csv", tables.to_csv),
+            ("md", table_formats.to_markdown),
+            ("tex", table_formats.to_latex),
+            ("csv", table_formats.to_csv),
         ):
             (folder / "tables" / f"{table.name}.{ext}").write_text(render(table), encoding="utf-8")
     curves = tables.Table("curves", "Learning and uncertainty curves", est.curves, est.curves)
-    (folder / "tables" / "curves.csv").write_text(tables.to_csv(curves), encoding="utf-8")
+    (folder / "tables" / "curves.csv").write_text(table_formats.to_csv(curves), encoding="utf-8")
     drawn = _figures(est, frames, folder / "figures", say, reference)
     parts = sections(frames, est, made, drawn, settings, reference)
     title = f"Report: study {frames.study}"

@@ -30,10 +30,11 @@ import pandas as pd
 from gppo.analysis import scores as scores_of
 from gppo.analysis import stats
 from gppo.analysis.document import Section
+from gppo.analysis.formatting import interval
 from gppo.analysis.frames import StudyFrames
 from gppo.analysis.settings import Settings
 from gppo.analysis.stats import iqm
-from gppo.analysis.tables import Table, interval
+from gppo.analysis.tables import Table
 
 #: Seed counts a simulated study may have, in increasing order.
 SEED_COUNTS = (3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 70, 100)

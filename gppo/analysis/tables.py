@@ -1,26 +1,27 @@
-"""The report's tables: estimates formatted for reading, written as Markdown, LaTeX, HTML and CSV.
+"""The report's tables: each estimate frame as a :class:`Table`, raw values and formatted cells.
 
 A :class:`Table` holds the raw numbers (``data``, what the CSV gets, every digit) and the
-formatted cells (``display``, what Markdown, LaTeX and HTML get). Formatting is fixed-precision
-so that the same estimates give byte-identical files.
+formatted cells (``display``, what Markdown, LaTeX and HTML get), formatted by
+:mod:`gppo.analysis.formatting`; :mod:`gppo.analysis.table_formats` writes them out.
 """
 
 from __future__ import annotations
 
-import html
-import io
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import pandas as pd
 
+from gppo.analysis.formatting import (
+    EMPTY,
+    PARTIAL_NOTE,
+    interval,
+    number,
+    plus_minus,
+    runs_cell,
+    steps,
+)
 from gppo.analysis.scores import Matrix, Task
-
-#: Shown in a cell that has no value.
-EMPTY = "—"
-#: Marks a cell computed from fewer finished runs than planned.
-PARTIAL = "*"
 
 
 @dataclass(frozen=True)
@@ -40,34 +41,6 @@ class Table:
     data: pd.DataFrame
     display: pd.DataFrame
     notes: tuple[str, ...] = ()
-
-
-def number(value: float, digits: int = 1) -> str:
-    """``value`` with ``digits`` decimals, or :data:`EMPTY` for NaN."""
-    return EMPTY if value is None or math.isnan(value) else f"{value:.{digits}f}"
-
-
-def interval(
-    point: float, low: float, high: float, digits: int = 1, ci_digits: int | None = None
-) -> str:
-    """``742.16 [686.7, 1081.7]``, the paper's form (``ci_digits`` default ``digits``)."""
-    if math.isnan(point):
-        return EMPTY
-    ci = digits if ci_digits is None else ci_digits
-    return f"{number(point, digits)} [{number(low, ci)}, {number(high, ci)}]"
-
-
-def plus_minus(mean: float, std: float, digits: int = 1) -> str:
-    """``654.8 ± 117.3``."""
-    return EMPTY if math.isnan(mean) else f"{number(mean, digits)} ± {number(std, digits)}"
-
-
-def runs_cell(runs: int, planned: int) -> str:
-    """``3/3``, or ``2/3*`` when runs are missing."""
-    return f"{runs}/{planned}" + (PARTIAL if runs < planned else "")
-
-
-PARTIAL_NOTE = f"{PARTIAL} fewer finished runs than planned (see the list of runs not used)."
 
 
 def _csv_frame(data: pd.DataFrame) -> pd.DataFrame:
@@ -209,13 +182,6 @@ def robustness_table(robustness: pd.DataFrame, reference: str) -> Table:
     )
 
 
-def _steps(value: int) -> str:
-    """``50000`` -> ``50k``, ``1250000`` -> ``1.25M``."""
-    if value >= 1_000_000:
-        return f"{value / 1e6:g}M"
-    return f"{value / 1e3:g}k" if value >= 1000 else str(value)
-
-
 def training_distance_table(
     distance: pd.DataFrame, still: pd.DataFrame, finished: pd.DataFrame, reference: str
 ) -> Table:
@@ -227,7 +193,7 @@ def training_distance_table(
     rows: dict[tuple[str, str], dict[str, str]] = {}
     for r in distance.itertuples():
         row = rows.setdefault((r.algorithm, r.label), {"algorithm": r.algorithm, "task": r.label})
-        row[f"{_steps(r.bin_start)}-{_steps(r.bin_end)}"] = (
+        row[f"{steps(r.bin_start)}-{steps(r.bin_end)}"] = (
             f"{number(r.distance, 2)} ({number(r.length, 0)})"
         )
     done = finished.groupby(["algorithm", "env", "train_perturbation"]).size()
@@ -331,93 +297,3 @@ def runs_table(cells: pd.DataFrame) -> Table:
     display = cells[["name", "status", "run_id", "config_hash"]].astype(str)
     display = display.replace({"run_id": {"": EMPTY}})
     return Table("runs", "Planned runs and the MLflow runs used", cells, display)
-
-
-# ---------------------------------------------------------------------------------------------
-# Rendering
-# ---------------------------------------------------------------------------------------------
-
-
-def to_csv(table: Table) -> str:
-    """The raw values; floats in their shortest exact form."""
-    out = io.StringIO()
-    table.data.to_csv(out, index=False, lineterminator="\n")
-    return out.getvalue()
-
-
-def _md_cell(text: str) -> str:
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def to_markdown(table: Table) -> str:
-    """A GitHub-flavoured Markdown table, with its notes below."""
-    columns = [str(c) for c in table.display.columns]
-    lines = [
-        "| " + " | ".join(_md_cell(c) for c in columns) + " |",
-        "|" + "|".join(" --- " for _ in columns) + "|",
-    ]
-    lines += ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in _rows(table)]
-    if table.display.empty:
-        lines.append("| " + " | ".join(EMPTY for _ in columns) + " |")
-    return "\n".join(lines + [""] + [f"{n}  " for n in table.notes]).rstrip() + "\n"
-
-
-_LATEX_SPECIAL = {
-    "\\": r"\textbackslash{}",
-    "&": r"\&",
-    "%": r"\%",
-    "$": r"\$",
-    "#": r"\#",
-    "_": r"\_",
-    "{": r"\{",
-    "}": r"\}",
-    "~": r"\textasciitilde{}",
-    "^": r"\textasciicircum{}",
-    "±": r"$\pm$",
-    "—": "--",
-    ">": r"$>$",
-}
-
-
-def latex_escape(text: str) -> str:
-    """Text with LaTeX's special characters escaped (and ± and — as LaTeX writes them)."""
-    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in str(text))
-
-
-def to_latex(table: Table) -> str:
-    """A booktabs ``table`` environment (needs ``\\usepackage{booktabs}``)."""
-    columns = list(table.display.columns)
-    spec = "l" * min(2, len(columns)) + "r" * max(len(columns) - 2, 0)
-    lines = [
-        r"\begin{table}[t]",
-        r"\centering",
-        rf"\caption{{{latex_escape(table.title)}}}",
-        rf"\label{{tab:{table.name}}}",
-        rf"\begin{{tabular}}{{{spec}}}",
-        r"\toprule",
-        " & ".join(latex_escape(str(c)) for c in columns) + r" \\",
-        r"\midrule",
-    ]
-    lines += [" & ".join(latex_escape(v) for v in row) + r" \\" for row in _rows(table)]
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    lines += [rf"\par\smallskip{{\footnotesize {latex_escape(n)}}}" for n in table.notes]
-    lines.append(r"\end{table}")
-    return "\n".join(lines) + "\n"
-
-
-def to_html(table: Table) -> str:
-    """An HTML ``<table>`` with a caption and its notes."""
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in table.display.columns)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in row) + "</tr>\n"
-        for row in _rows(table)
-    )
-    notes = "".join(f'<p class="note">{html.escape(n)}</p>\n' for n in table.notes)
-    return (
-        f"<table>\n<caption>{html.escape(table.title)}</caption>\n"
-        f"<thead><tr>{head}</tr></thead>\n<tbody>\n{body}</tbody>\n</table>\n{notes}"
-    )
-
-
-def _rows(table: Table) -> Sequence[list[str]]:
-    return [[str(v) for v in row] for row in table.display.itertuples(index=False)]

@@ -1,77 +1,68 @@
-"""The report's words: one paragraph per section saying what was computed, from what.
+"""The report's words: its sections in reading order, each saying what was computed, from what.
 
-Every number in the text comes from the frames, the options or the estimates, so the text is
-as reproducible as the tables (no dates, no timings).
+The sections on the study's own results are written here, from a :class:`Material`; those on
+the seeds needed, the paper, the protocols and the provenance by the modules that own those
+tables (:mod:`~gppo.analysis.seeds_needed`, :mod:`~gppo.analysis.paper`,
+:mod:`~gppo.analysis.protocols`, :mod:`~gppo.analysis.provenance`). Every number in the text
+comes from the frames, the options or the estimates, so the text is as reproducible as the
+tables (no dates, no timings).
 """
 
 from __future__ import annotations
 
-import posixpath
 from collections.abc import Mapping, Sequence
-from pathlib import PurePosixPath
-from typing import Any
+from dataclasses import dataclass
 
 from gppo.analysis.behaviour import STILL_DISTANCE, barely_moving, measures_distance, still_runs
 from gppo.analysis.document import Section
 from gppo.analysis.figures import FigureFile
 from gppo.analysis.frames import StudyFrames
 from gppo.analysis.grid import grid_tasks
-from gppo.analysis.paper import Reference, findings
+from gppo.analysis.paper import Reference, comparison_section
 from gppo.analysis.protocols import protocols_section
+from gppo.analysis.provenance import provenance_section
+from gppo.analysis.provenance import shown_store as shown_store
 from gppo.analysis.scores import KNOWN_RETURN_RANGE, label, reference_perturbation, tasks
 from gppo.analysis.seeds_needed import seeds_section
 from gppo.analysis.settings import Settings
 from gppo.analysis.summary import Estimates
 from gppo.analysis.tables import Table
+from gppo.analysis.wording import headline_mode, intervals, plural
 
 
-def plural(count: int, word: str) -> str:
-    """``1 task``, ``3 tasks``."""
-    return f"{count} {word}{'' if count == 1 else 's'}"
+@dataclass(frozen=True)
+class Material:
+    """What the sections are written from: the frames, their estimates, the tables made and the
+    figures drawn of them (by name), and the estimates' settings."""
+
+    frames: StudyFrames
+    est: Estimates
+    made: Mapping[str, Table]
+    drawn: Mapping[str, FigureFile]
+    settings: Settings
+
+    def tables(self, *names: str) -> tuple[Table, ...]:
+        """The tables of ``names`` that were made, in that order."""
+        return tuple(self.made[n] for n in names if n in self.made)
+
+    def figures(self, *names: str) -> tuple[FigureFile, ...]:
+        """The figures of ``names`` that were drawn, in that order."""
+        return tuple(self.drawn[n] for n in names if n in self.drawn)
 
 
-def _ci(settings: Settings) -> str:
-    return (
-        f"{settings.confidence:.0%} percentile stratified-bootstrap CIs (rliable "
-        f"`get_interval_estimates`, runs resampled within each task) from {settings.reps:,} "
-        f"resamples, seeded from seed {settings.seed}"
-    )
+def _episodes(frames: StudyFrames) -> int:
+    """The episodes of each run's final evaluation."""
+    return int(frames.cells["eval_episodes"].iloc[0])
 
 
-def _figs(drawn: Mapping[str, FigureFile], *names: str) -> tuple[FigureFile, ...]:
-    return tuple(drawn[n] for n in names if n in drawn)
-
-
-def _tabs(made: Mapping[str, Table], *names: str) -> tuple[Table, ...]:
-    return tuple(made[n] for n in names if n in made)
-
-
-#: How each action mode (``gppo.choices.ActionMode``) reads in a sentence.
-MODE_PHRASES = {
-    "mean": "deterministic actions",
-    "sampled": "sampled actions",
-    "authors": "actions sampled as the GPPO authors' code samples",
-}
-
-
-def headline_mode(frames: StudyFrames) -> str:
-    """The study's headline action mode as a phrase (the first of ``evaluation.modes``, or
-    what ``evaluation.deterministic`` says)."""
-    evaluation = frames.provenance.get("evaluation", {})
-    modes = evaluation.get("modes") or [
-        "mean" if evaluation.get("deterministic", True) else "sampled"
-    ]
-    first = str(modes[0])
-    return MODE_PHRASES.get(first, first)
-
-
-def overview(frames: StudyFrames, settings: Settings) -> Section:
+def overview(m: Material) -> Section:
     """What the study is, which runs are used, and how every number is computed."""
+    frames = m.frames
     cells = frames.cells
     seeds = cells["seed"].nunique()
     used = len(frames.finished)
     mode = headline_mode(frames)
-    episodes = int(cells["eval_episodes"].iloc[0])
+    episodes = _episodes(frames)
     ref = reference_perturbation(frames)
     return Section(
         "Overview",
@@ -90,13 +81,14 @@ def overview(frames: StudyFrames, settings: Settings) -> Section:
             f"episodes on `{ref}` dynamics ({mode}), as logged in MLflow "
             f"(`final/{ref.replace('=', ':')}/return_mean`). The IQM is the mean of the middle "
             "50% of the scores (int(n/4) cut from each end; with 3 runs it is their mean). "
-            f"Intervals are {_ci(settings)}: the same data give the same digits.",
+            f"Intervals are {intervals(m.settings)}: the same data give the same digits.",
         ),
     )
 
 
-def runs_not_used(frames: StudyFrames) -> Section:
+def runs_not_used(m: Material) -> Section:
     """The planned runs without a finished run, and anything that could not be read."""
+    frames = m.frames
     missing = frames.unfinished
     items = tuple(f"{r.status}: `{r.name}`" for r in missing.itertuples())
     items += tuple(frames.problems)
@@ -111,15 +103,10 @@ def runs_not_used(frames: StudyFrames) -> Section:
     return Section("Runs not used", (text,), items=items)
 
 
-def final_performance(
-    frames: StudyFrames,
-    made: Mapping[str, Table],
-    drawn: Mapping[str, FigureFile],
-    settings: Settings,
-    est: Estimates,
-) -> Section:
+def final_performance(m: Material) -> Section:
     """The final table, the aggregates and the profiles."""
-    known = sorted({t.env for t in tasks(frames) if t.env in KNOWN_RETURN_RANGE})
+    settings = m.settings
+    known = sorted({t.env for t in tasks(m.frames) if t.env in KNOWN_RETURN_RANGE})
     gap = (
         f"The optimality gap (how far scores fall short of the best possible return, scores "
         f"above it counting as it) applies only where that return is known ({', '.join(known)})."
@@ -132,7 +119,7 @@ def final_performance(
         + (f" ({', '.join(known)}: 0 to {KNOWN_RETURN_RANGE[known[0]][1]:g})" if known else "")
         + ", else by the lowest and highest final score of any run of the task in this study "
         "(0: the study's worst run, 1: its best), so they compare algorithms within this study "
-        f"only. Aggregates are over the {plural(len(est.matrix.tasks), 'task')} that every "
+        f"only. Aggregates are over the {plural(len(m.est.matrix.tasks), 'task')} that every "
         "algorithm has runs of (with one task they are its scores on the normalised scale); "
         "rliable's median and mean are over per-task means, its IQM over all runs x tasks."
     )
@@ -146,15 +133,15 @@ def final_performance(
             "if none did).",
             norm,
         ),
-        _tabs(made, "final", "aggregate"),
-        _figs(drawn, "aggregate", "profiles"),
+        m.tables("final", "aggregate"),
+        m.figures("aggregate", "profiles"),
     )
 
 
-def evaluation(frames: StudyFrames, made: Mapping[str, Table]) -> Section:
+def evaluation(m: Material) -> Section:
     """Mean ± std over the evaluation episodes."""
-    episodes = int(frames.cells["eval_episodes"].iloc[0])
-    ref = reference_perturbation(frames)
+    episodes = _episodes(m.frames)
+    ref = reference_perturbation(m.frames)
     return Section(
         f"Evaluation over {episodes} episodes",
         (
@@ -163,14 +150,13 @@ def evaluation(frames: StudyFrames, made: Mapping[str, Table]) -> Section:
             "`evaluation.csv`), as the paper reports its evaluation; std is the population std "
             "(ddof 0).",
         ),
-        _tabs(made, "evaluation"),
+        m.tables("evaluation"),
     )
 
 
-def robustness(
-    frames: StudyFrames, made: Mapping[str, Table], drawn: Mapping[str, FigureFile]
-) -> Section:
+def robustness(m: Material) -> Section:
     """The robustness table and curves."""
+    frames = m.frames
     ref = reference_perturbation(frames)
     others = [
         p
@@ -181,7 +167,7 @@ def robustness(
         "The figure plots the IQM against the gravity scale for the perturbations that only "
         "change vertical gravity (Moon: 1.62/9.81 = 0.165 on MuJoCo tasks)"
         + (f"; {', '.join(others)} appear in the table only." if others else ".")
-        if "robustness" in drawn
+        if "robustness" in m.drawn
         else "With fewer than two gravity settings evaluated there is no robustness curve."
     )
     paragraphs = [
@@ -196,8 +182,8 @@ def robustness(
     return Section(
         "Robustness",
         tuple(paragraphs),
-        _tabs(made, "robustness"),
-        _figs(drawn, "robustness"),
+        m.tables("robustness"),
+        m.figures("robustness"),
     )
 
 
@@ -253,7 +239,7 @@ def _still_runs_sentence(frames: StudyFrames, limit: str) -> str:
     )
 
 
-def walking_in_training(made: Mapping[str, Table]) -> Section:
+def walking_in_training(m: Material) -> Section:
     """When in training the policies walked, or stopped walking: the training distance table."""
     return Section(
         "Walking in training",
@@ -263,18 +249,13 @@ def walking_in_training(made: Mapping[str, Table]) -> Section:
             "the forward distance of the training episodes (read off their returns and "
             "lengths) and their length, so a run that learned to stand shows where it did.",
         ),
-        _tabs(made, "training_distance"),
+        m.tables("training_distance"),
     )
 
 
-def robustness_grid(
-    frames: StudyFrames,
-    est: Estimates,
-    made: Mapping[str, Table],
-    drawn: Mapping[str, FigureFile],
-    settings: Settings,
-) -> Section:
+def robustness_grid(m: Material) -> Section:
     """The robustness grid: the worst case over the grid, its table and heatmaps."""
+    frames = m.frames
     axes = frames.grid_axes
     scales = "; ".join(
         f"{axis} " + ", ".join(f"x{v:g}" for v in sorted(set(frames.grid[axis].astype(float))))
@@ -301,18 +282,18 @@ def robustness_grid(
             f"{mode}). As in RRLS (the Robust Reinforcement Learning Suite), a run's worst case "
             "is the minimum over the grid's points of its mean return at that point; the table "
             "then aggregates the runs' worst cases over seeds, their IQM and mean with "
-            f"{_ci(settings)}. Beside them: the IQM over seeds of each run's mean return over "
-            "the grid, the point where most runs have their worst case, and the mean episode "
-            "length"
-            + (" and forward distance" if est.grid["worst_distance"].notna().any() else "")
+            f"{intervals(m.settings)}. Beside them: the IQM over seeds of each run's mean "
+            "return over the grid, the point where most runs have their worst case, and the "
+            "mean episode length"
+            + (" and forward distance" if m.est.grid["worst_distance"].notna().any() else "")
             + f" at each run's worst point. {heatmaps}",
         ),
-        _tabs(made, "grid"),
-        tuple(drawn[n] for n in drawn if n.startswith("grid_")),
+        m.tables("grid"),
+        m.figures(*(n for n in m.drawn if n.startswith("grid_"))),
     )
 
 
-def improvement(made: Mapping[str, Table], drawn: Mapping[str, FigureFile]) -> Section:
+def improvement(m: Material) -> Section:
     """Probability of improvement."""
     return Section(
         "Probability of improvement",
@@ -323,13 +304,14 @@ def improvement(made: Mapping[str, Table], drawn: Mapping[str, FigureFile]) -> S
             "algorithm's runs independently within each task. 0.5 means no difference; P(Y > X) "
             "is 1 - P(X > Y).",
         ),
-        _tabs(made, "improvement"),
-        _figs(drawn, "improvement"),
+        m.tables("improvement"),
+        m.figures("improvement"),
     )
 
 
-def curves(settings: Settings, drawn: Mapping[str, FigureFile], gppo: bool) -> Section:
-    """Learning curves and GPPO's uncertainty."""
+def curves(m: Material) -> Section:
+    """Learning curves, and GPPO's uncertainty where its figure is drawn."""
+    settings = m.settings
     reps = min(settings.curve_reps, settings.reps)
     paragraphs = [
         "IQM over seeds of the training episode returns, against episodes where the task's "
@@ -338,7 +320,7 @@ def curves(settings: Settings, drawn: Mapping[str, FigureFile], gppo: bool) -> S
         f"bands are {settings.confidence:.0%} CIs from {reps:,} resamples per point "
         "(`tables/curves.csv` holds every point)."
     ]
-    if gppo:
+    if "gppo_uncertainty" in m.drawn:
         paragraphs.append(
             "GPPO's uncertainty over training, on each rollout before the update that uses it: "
             "the mean predictive std of the action mixture and of the value mixture (return "
@@ -350,111 +332,8 @@ def curves(settings: Settings, drawn: Mapping[str, FigureFile], gppo: bool) -> S
         "Learning curves",
         tuple(paragraphs),
         (),
-        _figs(drawn, "learning_curves", "gppo_uncertainty"),
+        m.figures("learning_curves", "gppo_uncertainty"),
     )
-
-
-def comparison(
-    reference: Reference, frames: StudyFrames, made: Mapping[str, Table], settings: Settings
-) -> Section:
-    """The published values beside ours, what differs, and what the numbers say."""
-    episodes = int(frames.cells["eval_episodes"].iloc[0])
-    said = tuple(findings(made["paper"].data)) if "paper" in made else ()
-    return Section(
-        "Beside the paper",
-        (
-            f"The published values of {reference.citation} beside ours for the same cells "
-            "(our runs of that algorithm and environment trained under nominal dynamics).",
-            "The protocols differ, so read the columns as context, not as a replication. The "
-            "paper's final IQM is over training returns at the end of training, 3 seeds, with a "
-            f"CI from {reference.bootstrap_reps} bootstrap resamples. Beside it are two of ours: "
-            "the IQM over seeds of each run's mean return of the training episodes in the last "
-            f"{settings.tail_fraction:.0%} of its budget (the nearest to theirs), and the IQM of "
-            "the final evaluation "
-            f"({episodes} episodes), both with {settings.reps:,}-resample CIs. Their evaluation "
-            "reports the mean ± std of 100 episodes (our sources do not say of which seeds or "
-            "checkpoint); ours pools all final-evaluation episodes of all seeds. Budgets and "
-            "seed counts are in the table. Our GPPO also differs from the authors' code on "
-            "purpose: a mixture component drawn per env and per step (theirs: one per step, "
-            "shared by all envs), actions sampled with the likelihood noise that their "
-            "log-probabilities include, each layer's KL counted once, and time-limit truncation "
-            "bootstrapped rather than treated as termination.",
-            *(
-                (
-                    "What the numbers say, environment by environment (an estimate is ahead of "
-                    "another only where their intervals do not overlap):",
-                )
-                if said
-                else ()
-            ),
-        ),
-        _tabs(made, "paper"),
-        items=said,
-    )
-
-
-def shown_store(uri: str, study_file: str | None) -> str:
-    """The MLflow store as the report names it: a sqlite file relative to the study file's
-    folder, any other URI (a server's address) as it is.
-
-    A report travels (mailed, committed, archived), and the absolute paths of the machine that
-    made it mean nothing elsewhere; ``provenance.json`` keeps them.
-    """
-    prefix = "sqlite:///"
-    if not uri.startswith(prefix):
-        return f"MLflow store `{uri}`"
-    path = PurePosixPath(uri[len(prefix) :])
-    if not path.is_absolute():
-        return f"MLflow store: the sqlite file `{path}`"
-    if study_file is None:  # frames not read through a study file: the file's name only
-        return f"MLflow store: the sqlite file `{path.name}` (full path in `provenance.json`)"
-    study = PurePosixPath(study_file)
-    relative = posixpath.relpath(path, study.parent)
-    return (
-        f"MLflow store: the sqlite file `{relative}`, relative to the folder of the study file "
-        f"`{study.name}` (absolute in `provenance.json`)"
-    )
-
-
-def arithmetic_of_runs(recorded: Mapping[str, Any] | None) -> str:
-    """The provenance item on the runs' arithmetic mode and CPUs: what a rerun elsewhere can
-    expect (portable: the same digits on any x86-64 CPU with AVX2 and FMA; native: on the same
-    CPU kind)."""
-    if not recorded or not recorded.get("modes"):
-        return "arithmetic mode of the runs (gppo.arithmetic): not recorded (native)"
-    modes = recorded["modes"]
-    counts = ", ".join(f"{mode} {n} run{'s' * (n != 1)}" for mode, n in modes.items())
-    cpus = "; ".join(recorded.get("cpus", [])) or "not recorded"
-    return f"arithmetic mode of the runs (gppo.arithmetic): {counts}; CPUs of the runs: {cpus}"
-
-
-def provenance(frames: StudyFrames) -> Section:
-    """What produced the numbers."""
-    p: Mapping[str, Any] = frames.provenance
-    versions = p.get("run_versions", {})
-    items = (
-        f"study config hash `{p.get('study_hash', '?')}` over the {p.get('planned_runs', '?')} "
-        "planned runs' config hashes",
-        shown_store(str(p.get("tracking_uri", "?")), p.get("study_file")),
-        "git commit of the runs: "
-        + ", ".join(f"`{c}`" for c in p.get("git_commits", []))
-        + f" (dirty: {', '.join(p.get('git_dirty', []))})",
-        "python of the runs: " + ", ".join(p.get("python", [])),
-        "arithmetic of the runs (machine-dependent, gppo.models.matmul_precision): "
-        + (
-            "; ".join(f"{k} {', '.join(v)}" for k, v in p["numerics"].items())
-            if p.get("numerics")
-            else "not recorded"
-        ),
-        arithmetic_of_runs(p.get("arithmetic")),
-        "packages of the runs: " + "; ".join(f"{k} {', '.join(v)}" for k, v in versions.items()),
-        "report computed with: "
-        + "; ".join(f"{k} {v}" for k, v in p.get("report_versions", {}).items())
-        + f" at commit `{p.get('report_git_commit', '?')}`"
-        + f" (dirty: {p.get('report_git_dirty', '?')})",
-        "MLflow run ids of every planned run: `tables/runs.csv` and `provenance.json`",
-    )
-    return Section("Provenance", (), (), (), items)
 
 
 def sections(
@@ -466,22 +345,23 @@ def sections(
     reference: Reference | None,
 ) -> Sequence[Section]:
     """The report's sections in reading order."""
+    m = Material(frames, est, made, drawn, settings)
     out = [
-        overview(frames, settings),
-        runs_not_used(frames),
-        final_performance(frames, made, drawn, settings, est),
-        evaluation(frames, made),
-        robustness(frames, made, drawn),
-        *((walking_in_training(made),) if "training_distance" in made else ()),
-        *((robustness_grid(frames, est, made, drawn, settings),) if not frames.grid.empty else ()),
-        improvement(made, drawn),
-        curves(settings, drawn, "gppo_uncertainty" in drawn),
+        overview(m),
+        runs_not_used(m),
+        final_performance(m),
+        evaluation(m),
+        robustness(m),
+        *((walking_in_training(m),) if "training_distance" in made else ()),
+        *((robustness_grid(m),) if not frames.grid.empty else ()),
+        improvement(m),
+        curves(m),
     ]
     if "seeds" in made:
         out.append(seeds_section(made["seeds"]))
     if reference is not None:
-        out.append(comparison(reference, frames, made, settings))
+        out.append(comparison_section(reference, made.get("paper"), _episodes(frames), settings))
     if "protocols" in made:
         out.append(protocols_section(made["protocols"], frames))
-    out.append(provenance(frames))
+    out.append(provenance_section(frames))
     return out
