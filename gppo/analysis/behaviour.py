@@ -136,8 +136,8 @@ def training_distance(returns: np.ndarray, lengths: np.ndarray, travel: RewardTr
     the reward (:class:`RewardTravel`), leaving the control cost out: a lower bound, short of
     the distance by ``dt * ctrl_weight * sum |a|^2``, under 0.05 m for a 1000-step episode of
     actions in ``[-1, 1]^6``, and by another ``dt * healthy`` (0.008 m) for an episode that
-    terminated on the time limit's very step, which reads as cut (``tests/test_behaviour.py``
-    checks it against ``x_position``)."""
+    terminated on the time limit's very step, which reads as cut
+    (``tests/analysis/test_behaviour.py`` checks it against ``x_position``)."""
     lengths = np.asarray(lengths, dtype=np.float64)
     healthy_steps = np.where(lengths >= travel.time_limit, lengths, lengths - 1.0)
     out: np.ndarray = travel.dt * (

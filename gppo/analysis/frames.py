@@ -1,4 +1,4 @@
-"""The tidy frames a report is computed from: what :mod:`gppo.study.results` reads from MLflow.
+"""The tidy frames a report is computed from: what :mod:`gppo.tracking.results` reads from MLflow.
 
 Analysis reads only these frames (docs/design.md: data flows one way), so a report can be computed
 from any source that fills them: an MLflow store, a copied study folder, a test's synthetic data.

@@ -5,14 +5,14 @@ Shapes follow rliable: a score array is ``(num_runs, num_tasks, ...)``; a run is
 task one (environment, training perturbation). Every statistic here takes a *batch* of them,
 ``(batch, runs, tasks, ...)``, and returns ``(batch, k)``-like arrays: the statistic of one
 array ``s`` is ``f(s[None])[0]``. The aggregates are rliable's definitions;
-``tests/test_analysis_stats.py`` checks each against rliable's and SciPy's own.
+``tests/analysis/test_analysis_stats.py`` checks each against rliable's and SciPy's own.
 
 The bootstrap (:func:`interval_estimates`) is rliable's ``get_interval_estimates`` with the
 percentile method, computed differently: rliable's ``StratifiedBootstrap`` draws one resample's
 indices, calls the statistic on it, and repeats that 50,000 times, so a report spent nearly all
 its time in Python calls. Here the same indices are drawn in bulk from the same stream and the
 statistic is evaluated over a block of resamples in one call; the CI then comes from the same
-percentiles of the same values. ``tests/test_analysis_stats.py`` holds the result equal to
+percentiles of the same values. ``tests/analysis/test_analysis_stats.py`` holds the result equal to
 rliable's, to the last bit, for every shape of estimate a report makes.
 
 Reproducibility (docs/design.md): rliable's bootstrap draws its indices from NumPy's *global* RNG

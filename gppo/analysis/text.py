@@ -21,7 +21,6 @@ from gppo.analysis.grid import grid_tasks
 from gppo.analysis.paper import Reference, comparison_section
 from gppo.analysis.protocols import protocols_section
 from gppo.analysis.provenance import provenance_section
-from gppo.analysis.provenance import shown_store as shown_store
 from gppo.analysis.scores import KNOWN_RETURN_RANGE, label, reference_perturbation, tasks
 from gppo.analysis.seeds_needed import seeds_section
 from gppo.analysis.settings import Settings

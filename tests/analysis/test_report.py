@@ -99,7 +99,7 @@ def test_the_report_shows_no_absolute_path_of_this_machine(study: Path, report: 
 
 
 def test_the_store_shown_in_a_report() -> None:
-    from gppo.analysis.text import shown_store
+    from gppo.analysis.provenance import shown_store
 
     study = "/home/a/project/studies/quick.yaml"
     assert shown_store("sqlite:////home/a/project/runs/quick/mlflow.db", study) == (
