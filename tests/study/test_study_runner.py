@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import study_helpers
 from mlflow.tracking import MlflowClient
 from processes import kill_group, session_members, start_cli, wait_until
 from study_helpers import store_uri, study_runs, tag_of
@@ -24,7 +25,7 @@ from gppo.evaluation import evaluate
 from gppo.run_core import EVAL_SEED_OFFSET
 from gppo.spec import expand, load_study
 from gppo.tracking.results import load_results
-from gppo.tracking.tags import metric_key
+from gppo.tracking.tags import ROLE, metric_key
 
 #: End-to-end runs: listed first by tests/conftest.py, so that no long test is left for last.
 pytestmark = pytest.mark.slow
@@ -41,20 +42,16 @@ GPPO_DIVERGES = (
 def write_study(
     tmp_path: Path, algorithms: str, steps: int = 512, seeds: int = 2, workers: int = 2
 ) -> Path:
-    path = tmp_path / "study.yaml"
-    path.write_text(f"""\
-name: e2e
-output: {tmp_path / "out"}
-seeds: {seeds}
-algorithms:
-{algorithms}
-environments:
-  - {{id: Pendulum-v1, steps: {steps}, num_envs: 2}}
-perturbations: {{train: [nominal], evaluate: [nominal, gravity=0.5]}}
-evaluation: {{episodes: 2, every: 256, periodic_episodes: 1}}
-executor: {{kind: local, workers: {workers}}}
-""")
-    return path
+    """A tiny study named ``e2e`` with periodic evaluations every 256 steps."""
+    return study_helpers.write_study(
+        tmp_path,
+        name="e2e",
+        algorithms=algorithms,
+        steps=steps,
+        seeds=seeds,
+        workers=workers,
+        evaluation="{episodes: 2, every: 256, periodic_episodes: 1}",
+    )
 
 
 def cell_runs(tmp_path: Path) -> list:  # type: ignore[type-arg]
@@ -156,7 +153,8 @@ def _running_cells(db: Path) -> int:
         with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True)) as conn:
             (count,) = conn.execute(
                 "SELECT count(*) FROM runs r JOIN tags t ON t.run_uuid = r.run_uuid "
-                "WHERE t.key = 'gppo.role' AND t.value = 'cell' AND r.status = 'RUNNING'"
+                "WHERE t.key = ? AND t.value = 'cell' AND r.status = 'RUNNING'",
+                (ROLE,),
             ).fetchone()
     except sqlite3.OperationalError:  # no file or no tables yet, or locked for a moment
         return 0
