@@ -73,7 +73,7 @@ class RunPlan:
             (``make_config``: defaults, then preset and overrides); nothing downstream
             rebuilds it.
         device, threads: where and on how many torch threads to train (see
-            :func:`gppo.algorithms.train`).
+            :func:`gppo.algorithms.registry.train_config`).
         arithmetic: the kernels the run computes with (:mod:`gppo.arithmetic`); the process
             that executes the run must already be in that mode (it is chosen before torch
             loads, so a run cannot switch it).
