@@ -21,15 +21,14 @@ import torch
 from torch import Tensor, nn
 
 from gppo.agent import ActionScaler, Agent
-from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import ReplayBuffer, ReplayTransitions
 from gppo.algorithms.ddpg_config import DDPGConfig
-from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.reporting import report_and_checkpoint
 from gppo.algorithms.result import TrainResult
-from gppo.algorithms.training_state import Checkpointing, EnvRun, RunParts, start_checkpointer
+from gppo.algorithms.task import TrainingTask
+from gppo.algorithms.training_state import EnvRun, RunParts, start_checkpointer
 from gppo.envs.episodes import EpisodeTracker
-from gppo.envs.make import EnvSpec, final_observations, make_vector_env, space_dims
+from gppo.envs.make import final_observations, make_vector_env, space_dims
 from gppo.envs.normalization import ObservationNormalizer
 from gppo.models.backprop import mlp_backward, mlp_forward
 from gppo.models.flat import flatten_parameters
@@ -118,19 +117,12 @@ class _Schedule:
         self.updates_due, self.next_report = int(state["updates_due"]), int(state["next_report"])
 
 
-def train(
-    config: DDPGConfig,
-    env: EnvSpec,
-    seed: int,
-    budget: Budget,
-    callback: ProgressCallback | None = None,
-    device: torch.device | str = "cpu",
-    checkpointing: Checkpointing | None = None,
-) -> TrainResult:
-    """Train DDPG on ``env`` until ``budget`` is spent; ``callback`` gets a report every
-    ``config.report_every`` env steps, after which ``checkpointing`` saves the resumable
+def train(config: DDPGConfig, task: TrainingTask) -> TrainResult:
+    """Train DDPG on the task's env until its budget is spent; its callback hears a report
+    every ``config.report_every`` env steps, after which its checkpointing saves the resumable
     training state when due (``gppo.algorithms.training_state``)."""
-    device = torch.device(device)
+    env, seed, budget, callback = task.env, task.seed, task.budget, task.callback
+    device, checkpointing = torch.device(task.device), task.checkpointing
     torch.manual_seed(seed)
     envs = make_vector_env(env)
     n = envs.num_envs

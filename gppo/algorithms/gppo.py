@@ -32,19 +32,17 @@ import torch
 from torch import Tensor, nn
 
 from gppo.agent import Agent
-from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Rollout, flatten_rollout
 from gppo.algorithms.early_stopping import KLStop, MinibatchStep, approx_kl, kl_stopped_epochs
 from gppo.algorithms.failing_stop import failing_stop
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.algorithms.losses import clipped_surrogate, normalise_advantages
-from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.reporting import report_update
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop
-from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
+from gppo.algorithms.task import TrainingTask
+from gppo.algorithms.training_state import RunParts, start_checkpointer
 from gppo.algorithms.value_scale import ValueScale
-from gppo.envs.make import EnvSpec
 from gppo.errors import NumericalError
 from gppo.models.flat import flatten_tensors
 from gppo.models.gp_actor_critic import Factors, GPActorCritic
@@ -270,16 +268,8 @@ def update(
     )
 
 
-def train(
-    config: GPPOConfig,
-    env: EnvSpec,
-    seed: int,
-    budget: Budget,
-    callback: ProgressCallback | None = None,
-    device: torch.device | str = "cpu",
-    checkpointing: Checkpointing | None = None,
-) -> TrainResult:
-    """Train GPPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
+def train(config: GPPOConfig, task: TrainingTask) -> TrainResult:
+    """Train GPPO on the task's env until its budget is spent; its callback hears each update.
 
     Each update: the layers factorised once, a rollout of ``config.rollout_steps`` per env that
     acts with the mixture policy from those factors, GAE over it (:func:`flatten_rollout`), the
@@ -287,7 +277,8 @@ def train(
     KL-stopped epochs. ``checkpointing`` saves the resumable training state on its schedule
     and/or resumes from one (``gppo.algorithms.training_state``).
     """
-    device = torch.device(device)
+    env, seed, budget, callback = task.env, task.seed, task.budget, task.callback
+    device, checkpointing = torch.device(task.device), task.checkpointing
     torch.manual_seed(seed)
     loop = EnvLoop.open(env, seed, config.normalize_obs, device, config.action_handling)
     modules = build_modules(config, loop.obs_dim, loop.act_dim)

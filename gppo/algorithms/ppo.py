@@ -19,7 +19,6 @@ import torch
 from torch import Tensor, nn
 
 from gppo.agent import Agent
-from gppo.algorithms.budget import Budget
 from gppo.algorithms.buffers import Minibatch, Rollout, flatten_rollout
 from gppo.algorithms.early_stopping import KLStop, MinibatchStep, approx_kl, kl_stopped_epochs
 from gppo.algorithms.failing_stop import failing_stop
@@ -31,13 +30,12 @@ from gppo.algorithms.losses import (
     value_loss_and_grads,
 )
 from gppo.algorithms.ppo_config import PPOConfig
-from gppo.algorithms.progress import ProgressCallback
 from gppo.algorithms.reporting import report_update
 from gppo.algorithms.result import TrainResult
 from gppo.algorithms.rollout import EnvLoop
-from gppo.algorithms.training_state import Checkpointing, RunParts, start_checkpointer
+from gppo.algorithms.task import TrainingTask
+from gppo.algorithms.training_state import RunParts, start_checkpointer
 from gppo.algorithms.value_scale import ValueScale
-from gppo.envs.make import EnvSpec
 from gppo.models.backprop import mlp_forward
 from gppo.models.flat import flatten_parameters
 from gppo.models.mlp import GaussianPolicy, ValueNet, gaussian_entropy
@@ -148,23 +146,16 @@ def sample_gaussian(
     return actions, noise.square().sum(-1).mul_(-0.5).sub_(log_prob_shift)
 
 
-def train(
-    config: PPOConfig,
-    env: EnvSpec,
-    seed: int,
-    budget: Budget,
-    callback: ProgressCallback | None = None,
-    device: torch.device | str = "cpu",
-    checkpointing: Checkpointing | None = None,
-) -> TrainResult:
-    """Train PPO on ``env`` until ``budget`` is spent; ``callback`` gets a report per update.
+def train(config: PPOConfig, task: TrainingTask) -> TrainResult:
+    """Train PPO on the task's env until its budget is spent; its callback hears each update.
 
     Each update: a rollout of ``config.rollout_steps`` per env with the Gaussian policy, GAE
     over it (:func:`flatten_rollout`), then :func:`update`'s KL-stopped epochs. ``checkpointing``
     saves the resumable training state on its schedule and/or resumes from one
     (``gppo.algorithms.training_state``).
     """
-    device = torch.device(device)
+    env, seed, budget, callback = task.env, task.seed, task.budget, task.callback
+    device, checkpointing = torch.device(task.device), task.checkpointing
     torch.manual_seed(seed)
     loop = EnvLoop.open(env, seed, config.normalize_obs, device, config.action_handling)
     modules = build_modules(config, loop.obs_dim, loop.act_dim)

@@ -22,11 +22,12 @@ from gppo.algorithms.budget import Budget
 from gppo.algorithms.catalogue import CONFIGS, ConfigEntry, config_entry
 from gppo.algorithms.progress import Progress, ProgressCallback
 from gppo.algorithms.result import TrainResult
+from gppo.algorithms.task import TrainingTask
 from gppo.algorithms.training_state import Checkpointing
 from gppo.envs.make import EnvSpec
 from gppo.errors import NumericalError, UsageError
 
-TrainFn = Callable[..., TrainResult]
+TrainFn = Callable[[Any, TrainingTask], TrainResult]
 BuildFn = Callable[[Any, int, int], dict[str, nn.Module]]
 
 
@@ -36,8 +37,8 @@ class AlgorithmEntry(ConfigEntry):
     and what trains it.
 
     Attributes:
-        train: ``train(config, env, seed, budget, callback, device, checkpointing)
-            -> TrainResult``.
+        train: ``train(config, task) -> TrainResult``, ``task`` a
+            :class:`~gppo.algorithms.task.TrainingTask`.
         build_modules: ``build_modules(config, obs_dim, act_dim) -> {name: module}``.
         make_policy: the acting network from the modules (PPO's ``policy``, DDPG's ``actor``,
             GPPO's model wrapped with its rollout cache).
@@ -196,7 +197,7 @@ def train_config(
         if callback is not None:
             callback(progress)
 
-    result = entry.train(config, env, seed, budget, checked, device, checkpointing)
+    result = entry.train(config, TrainingTask(env, seed, budget, checked, device, checkpointing))
     require_finite(result.modules, "by the end of training")
     return result
 
