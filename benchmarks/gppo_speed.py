@@ -36,7 +36,8 @@ import torch
 
 from gppo.algorithms import Budget, train
 from gppo.envs import EnvSpec
-from gppo.models.gp_actor_critic import GPActorCritic, GPPolicy
+from gppo.models.gp_actor_critic import GPActorCritic
+from gppo.models.gp_policy import GPPolicy
 from gppo.models.matmul_precision import has_bf16_matrix_units
 from gppo.models.reference import ReferenceActorCritic
 

@@ -22,9 +22,8 @@ When parameters are frozen (rollouts), ``SigmaPointLayer.factorise`` under ``no_
 a cache of everything that depends only on parameters, so a step costs a kernel row and two
 small matrix products per layer.
 
-The pieces live in modules named after them (``layer_factors``, ``rbf_kernel``,
-``kernel_marginals``, ``whitened_factor``, ``sigma_point_layer``); their public names are
-importable from here too.
+The pieces live in modules named after them: ``layer_factors``, ``rbf_kernel``,
+``kernel_marginals``, ``whitened_factor``, ``sigma_point_layer``.
 """
 
 from __future__ import annotations
@@ -32,26 +31,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from gppo.models.kernel_marginals import ROW_BLOCK, KernelMarginals, kernel_marginals
 from gppo.models.layer_factors import LayerFactors
-from gppo.models.rbf_kernel import augmented_inputs, kernel, log_floor
-from gppo.models.sigma_point_layer import MeanKind, SigmaPointLayer
-from gppo.models.whitened_factor import WhitenedFactor
-
-__all__ = [
-    "ROW_BLOCK",
-    "KernelMarginals",
-    "LayerFactors",
-    "MeanKind",
-    "SigmaPointLayer",
-    "SigmaPointNetwork",
-    "WhitenedFactor",
-    "augmented_inputs",
-    "kernel",
-    "kernel_marginals",
-    "log_floor",
-    "log_mixture_weights",
-]
+from gppo.models.sigma_point_layer import SigmaPointLayer
 
 
 class SigmaPointNetwork(nn.Module):

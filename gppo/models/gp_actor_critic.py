@@ -33,36 +33,17 @@ from gppo.choices import (
     LinearMeanInit,
     PolicyLikelihood,
 )
-from gppo.models.dspp import (
-    LayerFactors,
-    SigmaPointLayer,
-    SigmaPointNetwork,
-    log_mixture_weights,
-)
-from gppo.models.gp_policy import GPPolicy
+from gppo.models.dspp import SigmaPointNetwork, log_mixture_weights
+from gppo.models.layer_factors import LayerFactors
 from gppo.models.matmul_precision import ResolvedArithmetic
 from gppo.models.mixture import (
-    AUTHORS_SAMPLING,
     DEFAULT_SAMPLING,
-    ComponentDraw,
     Mixture,
     Sampling,
     draw_components,
     gaussian_draw,
 )
-
-__all__ = [
-    "AUTHORS_SAMPLING",
-    "NOISE_FLOOR",
-    "ComponentDraw",
-    "Factors",
-    "GPActorCritic",
-    "GPPolicy",
-    "Mixture",
-    "Sampling",
-    "draw_components",
-    "gaussian_draw",
-]
+from gppo.models.sigma_point_layer import SigmaPointLayer
 
 NOISE_FLOOR = 1e-4
 #: Which output of the model: the action distribution or the value distribution.

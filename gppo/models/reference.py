@@ -27,8 +27,9 @@ from gpytorch.variational import (
 )
 from torch import Tensor, nn
 
-from gppo.models.dspp import SigmaPointLayer, SigmaPointNetwork
+from gppo.models.dspp import SigmaPointNetwork
 from gppo.models.gp_actor_critic import GPActorCritic
+from gppo.models.sigma_point_layer import SigmaPointLayer
 
 
 class ReferenceLayer(DSPPLayer):  # type: ignore[misc]  # gpytorch ships no types

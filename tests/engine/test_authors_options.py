@@ -22,13 +22,9 @@ from gppo.envs import EnvSpec
 from gppo.errors import UsageError
 from gppo.evaluation import ACTION_MODES
 from gppo.models.flat import flatten_parameters
-from gppo.models.gp_actor_critic import (
-    AUTHORS_SAMPLING,
-    GPActorCritic,
-    GPPolicy,
-    Mixture,
-    Sampling,
-)
+from gppo.models.gp_actor_critic import GPActorCritic
+from gppo.models.gp_policy import GPPolicy
+from gppo.models.mixture import AUTHORS_SAMPLING, Mixture, Sampling
 from gppo.models.mlp import DeterministicActor, GaussianPolicy, ValueNet
 
 F64 = torch.float64

@@ -8,16 +8,14 @@ tolerance. The cached (no-grad) rollout path must agree with the training path.
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 import torch
 
-from gppo.models.gp_actor_critic import (
-    AUTHORS_SAMPLING,
-    GPActorCritic,
-    GPPolicy,
-    Mixture,
-    Sampling,
-)
+from gppo.models.gp_actor_critic import GPActorCritic
+from gppo.models.gp_policy import GPPolicy
+from gppo.models.mixture import AUTHORS_SAMPLING, Mixture, Sampling
 from gppo.models.reference import ReferenceActorCritic, ReferenceSharedTrunk
 
 F64 = torch.float64
@@ -42,15 +40,13 @@ def _model(covariance: str, jitter: float = JITTER) -> GPActorCritic:
     return model
 
 
-@pytest.mark.parametrize("covariance", ["mean_field", "full"])
-def test_components_loss_and_gradients_match_gpytorch(covariance: str) -> None:
-    model = _model(covariance)
-    ref = ReferenceActorCritic(model)
+def _both_losses(model: GPActorCritic, ref: Any) -> tuple[Any, ...]:
+    """Our GPPO loss and GPyTorch's on one random batch (40 inputs standing for 500 data,
+    beta 0.5), each backpropagated: ``(x, our policy, our value, our loss, its loss)``."""
     ref.train()
     n, num_data, beta = 40, 500, 0.5
     x = torch.randn(n, OBS, dtype=F64)
     actions, targets = torch.randn(n, ACT, dtype=F64), torch.randn(n, dtype=F64)
-
     pol, val = model.both(model.factorise(), x)
     ours_loss = (
         pol.log_prob(actions).mean()
@@ -60,6 +56,14 @@ def test_components_loss_and_gradients_match_gpytorch(covariance: str) -> None:
     ours_loss.backward()
     ref_loss = ref.loss(x, actions, targets, num_data, beta)
     ref_loss.backward()
+    return x, pol, val, ours_loss, ref_loss
+
+
+@pytest.mark.parametrize("covariance", ["mean_field", "full"])
+def test_components_loss_and_gradients_match_gpytorch(covariance: str) -> None:
+    model = _model(covariance)
+    ref = ReferenceActorCritic(model)
+    x, pol, val, ours_loss, ref_loss = _both_losses(model, ref)
 
     out_pol, out_val = ref.policy(x), ref.value(x)
     torch.testing.assert_close(pol.mean, out_pol.mean)
@@ -164,20 +168,7 @@ def test_shared_trunk_components_loss_and_gradients_match_gpytorch() -> None:
         for net in (model.trunk, model.policy_head, model.value_head):
             net.layer(0).inducing_points.normal_(0.0, 1.0)
     ref = ReferenceSharedTrunk(model)
-    ref.train()
-    n, num_data, beta = 40, 500, 0.5
-    x = torch.randn(n, OBS, dtype=F64)
-    actions, targets = torch.randn(n, ACT, dtype=F64), torch.randn(n, dtype=F64)
-
-    pol, val = model.both(model.factorise(), x)
-    ours_loss = (
-        pol.log_prob(actions).mean()
-        + val.log_prob(targets.unsqueeze(-1)).mean()
-        - beta * model.kl_divergence() / num_data
-    )
-    ours_loss.backward()
-    ref_loss = ref.loss(x, actions, targets, num_data, beta)
-    ref_loss.backward()
+    x, pol, val, ours_loss, ref_loss = _both_losses(model, ref)
 
     with torch.no_grad():
         out_pol, out_val = ref(x)

@@ -12,13 +12,12 @@ from torch import Tensor
 from gppo.algorithms.gppo import build_modules, gppo_loss
 from gppo.algorithms.gppo_config import GPPOConfig
 from gppo.errors import NumericalError
-from gppo.models.dspp import (
-    KernelMarginals,
-    SigmaPointLayer,
-    WhitenedFactor,
-    log_floor,
-)
-from gppo.models.gp_actor_critic import GPActorCritic, Mixture
+from gppo.models.gp_actor_critic import GPActorCritic
+from gppo.models.kernel_marginals import KernelMarginals
+from gppo.models.mixture import Mixture
+from gppo.models.rbf_kernel import log_floor
+from gppo.models.sigma_point_layer import SigmaPointLayer
+from gppo.models.whitened_factor import WhitenedFactor
 
 F64 = torch.float64
 
