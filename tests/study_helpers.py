@@ -8,6 +8,7 @@ The tag names come from :mod:`gppo.tracking.tags`, never spelled by hand.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +37,17 @@ TINY_OVERRIDES: dict[str, dict[str, Any]] = {
     },
 }
 
+
+def flow(overrides: dict[str, Any]) -> str:
+    """``overrides`` as a study file's flow mapping: ``{rollout_steps: 64, hidden: [16, 16]}``."""
+    return "{" + ", ".join(f"{key}: {json.dumps(value)}" for key, value in overrides.items()) + "}"
+
+
 #: Tiny PPO and GPPO hyperparameters for a study file's ``overrides`` (flow mappings): a cell
-#: of a few hundred Pendulum-v1 steps trains in about a second.
-TINY_PPO = "{rollout_steps: 64, minibatch_size: 64, epochs: 2, hidden: [16, 16]}"
-TINY_GPPO = (
-    "{rollout_steps: 64, minibatch_size: 64, epochs: 2, num_inducing: 8, num_sigma_points: 2}"
-)
+#: of a few hundred Pendulum-v1 steps trains in about a second. This GPPO has two sigma points
+#: where the engine tests' has four, as the studies that use it always had.
+TINY_PPO = flow(TINY_OVERRIDES["ppo"])
+TINY_GPPO = flow(TINY_OVERRIDES["gppo"] | {"num_sigma_points": 2})
 #: A study's ``algorithms`` lines: tiny PPO and tiny GPPO.
 PPO_AND_GPPO = (
     f"  - {{name: ppo, overrides: {TINY_PPO}}}\n  - {{name: gppo, overrides: {TINY_GPPO}}}"

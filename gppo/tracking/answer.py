@@ -21,7 +21,7 @@ After ``gppo-study run`` and ``gppo-study report`` the study's parent run (``gpp
 
 After ``run`` the CIs are a draft (``report --quick``'s resamples, :func:`answer_study`);
 after ``report`` they are the report's. Names go through
-:func:`~gppo.tracking.store.metric_key` like the cells' own (``gravity=0.5`` is written
+:func:`~gppo.tracking.tags.metric_key` like the cells' own (``gravity=0.5`` is written
 ``gravity:0.5``). The numbers come from the report's own estimators
 (:mod:`gppo.analysis.summary`) with the same settings and seed, so they are the report's
 numbers, not a second computation of them.

@@ -4,7 +4,6 @@ versions, arithmetic and numerics, and the report's own versions."""
 from __future__ import annotations
 
 import hashlib
-import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -22,8 +21,6 @@ from gppo.tracking.tags import (
     run_versions,
 )
 from gppo.uris import redact, sqlite_path
-
-log = logging.getLogger(__name__)
 
 #: Packages whose versions decide the report's statistics (the runs' own are in their tags).
 REPORT_PACKAGES = ("gppo-study", "rliable", "arch", "numpy", "scipy", "pandas", "matplotlib")

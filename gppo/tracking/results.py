@@ -22,7 +22,6 @@ reports offline, with the same numbers.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -57,8 +56,6 @@ from gppo.tracking.run_rows import (
 )
 from gppo.tracking.store import Store
 from gppo.uris import redact, sqlite_path
-
-log = logging.getLogger(__name__)
 
 #: ``on_stage(message)``: hears what is being read, a line per stage (the CLI prints it).
 StageSink = Callable[[str], None]
